@@ -1,0 +1,26 @@
+"""The ``calwatch`` command line: one Typer app, each command group in its own module.
+
+Exit codes everywhere: 0 success, 1 a calibration that ran but failed its quality gate,
+2 bad input (one clear line saying what to fix).
+"""
+
+from __future__ import annotations
+
+import typer
+
+app = typer.Typer(
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    help="Calwatch: calibration monitoring and recalibration for robot camera rigs.",
+)
+
+
+def _register() -> None:
+    """Attach every command module to ``app`` (imported here so ``--help`` stays quick to load)."""
+
+
+def main() -> None:
+    """Console-script entry point."""
+    _register()
+    app()

@@ -1,0 +1,129 @@
+"""The one exception tree of Calwatch.
+
+    CalwatchError                      500 (never raised for bad input)
+    ├── BadInput                       422  bad_input
+    │   ├── InvalidPose                422  invalid_pose
+    │   ├── InvalidConfig              422  invalid_config   (the CLI exits 2)
+    │   ├── InvalidImage               422  invalid_image
+    │   ├── UnsupportedMediaType       415  unsupported_media_type
+    │   └── PayloadTooLarge            413  payload_too_large
+    ├── Unauthorized                   401  unauthorized
+    ├── Forbidden                      403  forbidden
+    ├── NotFound                       404  not_found
+    ├── Conflict                       409  conflict
+    │   ├── RecordingBlocked           409  recording_blocked
+    │   └── RunInProgress              409  recalibration_running
+    ├── QueueFull                      429  queue_full         (carries retry_after_s)
+    ├── InsufficientStorage            507  insufficient_storage
+    ├── Unavailable                    503  unavailable
+    └── CalibrationFailed              422  calibration_failed (a result that fails its quality
+                                                               gate; the CLI exits 1)
+
+Each error carries a message that says what is wrong and how to fix it, and optional details;
+the API maps it to ``{"error": {"code", "message", "details"}}`` with its status in one handler.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+
+class CalwatchError(Exception):
+    """Base of every error Calwatch raises on purpose."""
+
+    code: ClassVar[str] = "internal_error"
+    http_status: ClassVar[int] = 500
+
+    def __init__(self, message: str, *, details: dict[str, Any] | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.details: dict[str, Any] = details or {}
+
+
+class BadInput(CalwatchError):
+    code = "bad_input"
+    http_status = 422
+
+
+class InvalidPose(BadInput):
+    code = "invalid_pose"
+
+
+class InvalidConfig(BadInput):
+    """A configuration value that is wrong: says which key, what value, and why."""
+
+    code = "invalid_config"
+
+    def __init__(self, key: str, value: object, why: str) -> None:
+        super().__init__(f"{key}: {why} (got {value!r})", details={"key": key, "why": why})
+        self.key = key
+        self.value = value
+        self.why = why
+
+
+class InvalidImage(BadInput):
+    code = "invalid_image"
+
+
+class UnsupportedMediaType(BadInput):
+    code = "unsupported_media_type"
+    http_status = 415
+
+
+class PayloadTooLarge(BadInput):
+    code = "payload_too_large"
+    http_status = 413
+
+
+class Unauthorized(CalwatchError):
+    code = "unauthorized"
+    http_status = 401
+
+
+class Forbidden(CalwatchError):
+    code = "forbidden"
+    http_status = 403
+
+
+class NotFound(CalwatchError):
+    code = "not_found"
+    http_status = 404
+
+
+class Conflict(CalwatchError):
+    code = "conflict"
+    http_status = 409
+
+
+class RecordingBlocked(Conflict):
+    code = "recording_blocked"
+
+
+class RunInProgress(Conflict):
+    code = "recalibration_running"
+
+
+class QueueFull(CalwatchError):
+    code = "queue_full"
+    http_status = 429
+
+    def __init__(self, message: str, *, retry_after_s: float = 1.0) -> None:
+        super().__init__(message, details={"retry_after_s": retry_after_s})
+        self.retry_after_s = retry_after_s
+
+
+class InsufficientStorage(CalwatchError):
+    code = "insufficient_storage"
+    http_status = 507
+
+
+class Unavailable(CalwatchError):
+    code = "unavailable"
+    http_status = 503
+
+
+class CalibrationFailed(CalwatchError):
+    """A calibration that ran but failed its quality gate."""
+
+    code = "calibration_failed"
+    http_status = 422

@@ -1,0 +1,1 @@
+"""Alerts: rules, outbox and sinks."""

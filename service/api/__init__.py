@@ -1,0 +1,1 @@
+"""HTTP API: FastAPI routers, schemas, auth and pages."""

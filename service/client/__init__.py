@@ -1,0 +1,1 @@
+"""Typed HTTP client for capture workers and recording software."""

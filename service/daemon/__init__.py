@@ -1,0 +1,1 @@
+"""Wiring: app factory, worker pool, scheduler, lifecycle."""

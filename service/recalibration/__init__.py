@@ -1,0 +1,1 @@
+"""The automated recalibration run as a persisted state machine."""

@@ -1,0 +1,1 @@
+"""Robot adapters: the protocol, the simulated robot and the HTTP bridge."""

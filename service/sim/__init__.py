@@ -1,0 +1,1 @@
+"""Synthetic rigs: renderer, robot, capture worker and scenarios."""

@@ -16,6 +16,14 @@
     ├── QueueFull                      429  queue_full         (carries retry_after_s)
     ├── InsufficientStorage            507  insufficient_storage
     ├── Unavailable                    503  unavailable
+    ├── RobotError                     503  robot_error        (the robot or its bridge failed)
+    │   ├── RobotUnreachable           503  robot_unreachable  (no connection to the bridge)
+    │   ├── RobotTimeout               503  robot_timeout      (no answer in time)
+    │   ├── RobotRejected              503  robot_rejected     (the bridge refused: 4xx)
+    │   ├── RobotFault                 503  robot_fault        (the bridge failed: 5xx)
+    │   ├── RobotBadResponse           503  robot_bad_response (not the bridge contract)
+    │   ├── PoseUnreachable            503  pose_unreachable   (outside the robot's reach)
+    │   └── RobotStopped               503  robot_stopped      (a move ended by stop)
     └── CalibrationFailed              422  calibration_failed (a result that fails its quality
                                                                gate; the CLI exits 1)
 
@@ -120,6 +128,41 @@ class InsufficientStorage(CalwatchError):
 class Unavailable(CalwatchError):
     code = "unavailable"
     http_status = 503
+
+
+class RobotError(CalwatchError):
+    """The robot or its bridge failed; the message names the cause and the call."""
+
+    code = "robot_error"
+    http_status = 503
+
+
+class RobotUnreachable(RobotError):
+    code = "robot_unreachable"
+
+
+class RobotTimeout(RobotError):
+    code = "robot_timeout"
+
+
+class RobotRejected(RobotError):
+    code = "robot_rejected"
+
+
+class RobotFault(RobotError):
+    code = "robot_fault"
+
+
+class RobotBadResponse(RobotError):
+    code = "robot_bad_response"
+
+
+class PoseUnreachable(RobotError):
+    code = "pose_unreachable"
+
+
+class RobotStopped(RobotError):
+    code = "robot_stopped"
 
 
 class CalibrationFailed(CalwatchError):

@@ -1,0 +1,332 @@
+"""Fixed-AprilTag detection and tag poses, in OpenCV's pixel and tag conventions.
+
+The detector is AprilTag 3 (pupil-apriltags), chosen by measurement (bench/bench_detection.py):
+after removing its +0.5 px pixel-centre offset (AprilTag puts the centre of the top-left pixel at
+(0.5, 0.5), OpenCV at (0, 0); AprilRobotics/apriltag#121) its corners are about 5x more accurate
+than OpenCV's ArucoDetector with sub-pixel refinement, whose corners sit inside the black square
+and bias depth by several millimetres at 1 m. Its cost (about 0.05 us per pixel at
+``quad_decimate`` 2) is paid only on small regions for fixed cameras: given where each tag should
+appear, the detector runs on padded crops around those places first and on the whole frame only
+for tags it did not find there.
+
+Poses come from ``cv2.solvePnP(SOLVEPNP_IPPE_SQUARE)`` on corners undistorted through the camera
+model (``CameraModel.normalize``) with an identity camera matrix, so pinhole, rational and fisheye
+lenses all go through the same solver.
+"""
+
+from __future__ import annotations
+
+import atexit
+import threading
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+import pupil_apriltags
+from numpy.typing import NDArray
+
+from service.geometry import T_from_rvec_tvec, transform_points
+from service.vision.camera import CameraModel
+from service.vision.targets import APRILTAG_FAMILIES, tag_corners_tag
+
+Array = NDArray[np.float64]
+
+#: AprilTag's corners are offset by this much (px, both axes) from OpenCV's pixel-centre
+#: convention in libapriltag 3.1 (the version pupil-apriltags bundles); measured in
+#: bench/bench_detection.py and in tests/vision/test_apriltag.py.
+APRILTAG_PIXEL_OFFSET_PX = 0.5
+
+# AprilTag returns the corners of a tag printed from OpenCV's DICT_APRILTAG_* images as
+# top-right, top-left, bottom-left, bottom-right (its tag frame has x mirrored relative to ours);
+# OpenCV's order (API.md) is top-left, top-right, bottom-right, bottom-left. Measured on renders:
+# tests/vision/test_apriltag.py checks it against OpenCV's own detector.
+_APRILTAG_TO_OPENCV_ORDER = (1, 0, 3, 2)
+
+
+class TagDetectionFailed(ValueError):
+    """The image cannot go through the detector (wrong type or shape)."""
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DetectorConfig:
+    """How to detect a configured tag family.
+
+    ``quad_decimate``: AprilTag's quad decimation for crops and the whole frame (2 keeps corner
+    error at ~0.06 px on tags over 30 px and is 5x faster than 1; use 1 for tags under ~30 px).
+    ``roi_pad_frac`` / ``roi_pad_min_px``: a predicted region is the bounding box of the expected
+    corners grown by ``max(roi_pad_min_px, roi_pad_frac * side)`` on every side.
+    ``max_hamming``: bit errors accepted when decoding (36h11 had 6 false detections in 421,049
+    LabelMe images with up to 2 in AprilTag 2's test). ``min_decision_margin``: a floor on
+    AprilTag's decision margin (0 keeps its own acceptance; the margin is reported either way).
+    """
+
+    family: str = "tag36h11"
+    quad_decimate: float = 2.0
+    quad_sigma: float = 0.0
+    refine_edges: bool = True
+    decode_sharpening: float = 0.25
+    roi_pad_frac: float = 0.5
+    roi_pad_min_px: float = 24.0
+    max_hamming: int = 2
+    min_decision_margin: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.family not in APRILTAG_FAMILIES:
+            raise ValueError(
+                f"unknown tag family {self.family!r}; known: {sorted(APRILTAG_FAMILIES)}"
+            )
+        if not 1.0 <= self.quad_decimate <= 8.0:
+            raise ValueError("quad_decimate must be within [1, 8]")
+        if self.roi_pad_frac < 0 or self.roi_pad_min_px < 0:
+            raise ValueError("ROI padding must be non-negative")
+        if not 0 <= self.max_hamming <= 3:
+            raise ValueError("max_hamming must be within [0, 3]")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TagCorners:
+    """One decoded tag in an image. ``corners_px`` (4, 2) float64: OpenCV order and convention."""
+
+    tag_id: int
+    corners_px: Array = field(repr=False)
+    decision_margin: float
+    hamming: int
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class TagDetection:
+    """One tag with its pose.
+
+    ``corners_px`` (4, 2) float64: top-left, top-right, bottom-right, bottom-left as printed, in
+    OpenCV's pixel-centre convention. ``T_cam_tag`` (4, 4): the tag in the camera frame.
+    ``reprojection_error_px``: RMS over the four corners of the pose's reprojection.
+    ``from_roi``: found inside a predicted region (False: whole-frame search).
+    """
+
+    tag_id: int
+    corners_px: Array = field(repr=False)
+    T_cam_tag: Array = field(repr=False)
+    reprojection_error_px: float
+    decision_margin: float
+    size_m: float
+    from_roi: bool = False
+
+
+_local = threading.local()
+_all_detectors: list[pupil_apriltags.Detector] = []
+_all_lock = threading.Lock()
+
+
+@atexit.register
+def _leak_detectors_at_exit() -> None:
+    # libapriltag 3.1 (as pupil-apriltags binds it) can crash while freeing several detectors of
+    # one family; every detector lives until exit, and the OS frees them instead.
+    with _all_lock:
+        for det in _all_detectors:
+            det.tag_detector_ptr = None
+
+
+def _detector(cfg: DetectorConfig) -> pupil_apriltags.Detector:
+    # The C detector keeps scratch state per instance: one instance per thread and config.
+    cache: dict[DetectorConfig, pupil_apriltags.Detector] | None = getattr(_local, "cache", None)
+    if cache is None:
+        cache = {}
+        _local.cache = cache
+    det = cache.get(cfg)
+    if det is None:
+        det = pupil_apriltags.Detector(
+            families=cfg.family,
+            nthreads=1,
+            quad_decimate=cfg.quad_decimate,
+            quad_sigma=cfg.quad_sigma,
+            refine_edges=int(cfg.refine_edges),
+            decode_sharpening=cfg.decode_sharpening,
+        )
+        cache[cfg] = det
+        with _all_lock:
+            _all_detectors.append(det)
+    return det
+
+
+def to_gray_u8(image: NDArray[np.generic]) -> NDArray[np.uint8]:
+    """Gray uint8 from gray/BGR/BGRA, 8- or 16-bit. Raises TagDetectionFailed otherwise."""
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        code = cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        img = cv2.cvtColor(img, code)
+    elif img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim != 2 or img.shape[0] < 8 or img.shape[1] < 8:
+        raise TagDetectionFailed(
+            f"expected a gray or colour image of at least 8x8 px, got shape {img.shape}"
+        )
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    elif img.dtype != np.uint8:
+        raise TagDetectionFailed(f"expected an 8- or 16-bit image, got {img.dtype}")
+    return np.ascontiguousarray(img)
+
+
+def detect_corners(
+    gray: NDArray[np.uint8], cfg: DetectorConfig, *, offset_px: tuple[int, int] = (0, 0)
+) -> list[TagCorners]:
+    """Every tag of the family in ``gray`` (uint8, 2-D), corners shifted by ``offset_px`` (x, y)."""
+    out: list[TagCorners] = []
+    for d in _detector(cfg).detect(gray):
+        if d.hamming > cfg.max_hamming or d.decision_margin < cfg.min_decision_margin:
+            continue
+        c = np.asarray(d.corners, dtype=np.float64)[list(_APRILTAG_TO_OPENCV_ORDER)]  # (4, 2)
+        c = c - APRILTAG_PIXEL_OFFSET_PX + np.asarray(offset_px, dtype=np.float64)
+        out.append(
+            TagCorners(
+                tag_id=int(d.tag_id),
+                corners_px=c,
+                decision_margin=float(d.decision_margin),
+                hamming=int(d.hamming),
+            )
+        )
+    return out
+
+
+def tag_pose(corners_px: Array, size_m: float, camera: CameraModel) -> tuple[Array, float] | None:
+    """``(T_cam_tag, rms reprojection px)`` from (4, 2) corners, or None if PnP fails."""
+    obj = tag_corners_tag(size_m)  # (4, 3)
+    norm = camera.normalize(corners_px)  # (4, 2) undistorted x/z, y/z
+    if not np.all(np.isfinite(norm)):
+        return None
+    ok, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+        obj, norm.reshape(-1, 1, 2), np.eye(3), None, flags=cv2.SOLVEPNP_IPPE_SQUARE
+    )
+    if not ok or len(rvecs) == 0:
+        return None
+    best: tuple[Array, float] | None = None
+    for rvec, tvec in zip(rvecs, tvecs, strict=True):
+        T = T_from_rvec_tvec(np.asarray(rvec).reshape(3), np.asarray(tvec).reshape(3))
+        if T[2, 3] <= 0:
+            continue
+        proj = camera.project(transform_points(T, obj))  # (4, 2)
+        err = float(np.sqrt(np.mean(np.sum((proj - corners_px) ** 2, axis=1))))
+        if np.isfinite(err) and (best is None or err < best[1]):
+            best = (T, err)
+    return best
+
+
+def predicted_regions(
+    expected_px: Mapping[int, Array], cfg: DetectorConfig, width: int, height: int
+) -> dict[int, tuple[int, int, int, int]]:
+    """Per tag id, the crop ``(x0, y0, x1, y1)`` (exclusive ends) around its expected corners.
+
+    Tags whose expected corners are not finite or fall wholly outside the image get no region.
+    """
+    out: dict[int, tuple[int, int, int, int]] = {}
+    for tag_id, c in expected_px.items():
+        c = np.asarray(c, dtype=np.float64).reshape(-1, 2)
+        if c.shape[0] == 0 or not np.all(np.isfinite(c)):
+            continue
+        lo, hi = c.min(axis=0), c.max(axis=0)
+        pad = max(cfg.roi_pad_min_px, cfg.roi_pad_frac * float(np.max(hi - lo)))
+        x0 = int(np.floor(max(lo[0] - pad, 0)))
+        y0 = int(np.floor(max(lo[1] - pad, 0)))
+        x1 = int(np.ceil(min(hi[0] + pad + 1, width)))
+        y1 = int(np.ceil(min(hi[1] + pad + 1, height)))
+        if x1 - x0 >= 8 and y1 - y0 >= 8:
+            out[tag_id] = (x0, y0, x1, y1)
+    return out
+
+
+def _nearest(cands: Iterable[TagCorners], target: Array) -> TagCorners | None:
+    best, best_d = None, np.inf
+    for c in cands:
+        d = float(np.linalg.norm(c.corners_px.mean(axis=0) - target.mean(axis=0)))
+        if d < best_d:
+            best, best_d = c, d
+    return best
+
+
+def detect_tags(
+    image: NDArray[np.generic],
+    camera: CameraModel,
+    *,
+    size_m: float | Mapping[int, float],
+    cfg: DetectorConfig | None = None,
+    ids: Iterable[int] | None = None,
+    expected_px: Mapping[int, Array] | None = None,
+) -> list[TagDetection]:
+    """Detect tags and estimate their poses, sorted by id.
+
+    ``size_m``: one edge length for every tag, or a per-id mapping (ids missing from it are
+    ignored). ``ids``: accept only these ids (default: every id, or the mapping's keys).
+    ``expected_px``: per tag id, its expected (4, 2) corners (from a reference pose projected
+    through the camera); those tags are searched in padded crops first, and the whole frame is
+    searched only if one of them is missing. Without it the whole frame is searched. A tag id
+    seen more than once keeps the detection nearest its expected place, else the one with the
+    highest decision margin.
+    """
+    cfg = cfg or DetectorConfig()
+    gray = to_gray_u8(image)
+    h, w = gray.shape
+    if (w, h) != (camera.width, camera.height):
+        raise TagDetectionFailed(
+            f"image is {w}x{h} px but the camera model is {camera.width}x{camera.height}; "
+            "rescale the model with CameraModel.scaled"
+        )
+    sizes = dict(size_m) if isinstance(size_m, Mapping) else None
+    allowed = set(ids) if ids is not None else (set(sizes) if sizes is not None else None)
+
+    def wanted(t: TagCorners) -> bool:
+        return allowed is None or t.tag_id in allowed
+
+    found: dict[int, tuple[TagCorners, bool]] = {}
+    expected = {k: np.asarray(v, dtype=np.float64) for k, v in (expected_px or {}).items()}
+    expected = {k: v for k, v in expected.items() if allowed is None or k in allowed}
+    regions = predicted_regions(expected, cfg, w, h)
+    for tag_id, (x0, y0, x1, y1) in regions.items():
+        cands = [
+            t
+            for t in detect_corners(gray[y0:y1, x0:x1], cfg, offset_px=(x0, y0))
+            if t.tag_id == tag_id
+        ]
+        best = _nearest(cands, expected[tag_id])
+        if best is not None:
+            found[tag_id] = (best, True)
+
+    if not expected or any(k not in found for k in expected):
+        by_id: dict[int, list[TagCorners]] = {}
+        for t in detect_corners(gray, cfg):
+            if wanted(t) and t.tag_id not in found:
+                by_id.setdefault(t.tag_id, []).append(t)
+        for tag_id, cands in by_id.items():
+            if tag_id in expected:
+                pick = _nearest(cands, expected[tag_id])
+            else:
+                pick = max(cands, key=lambda t: t.decision_margin)
+            if pick is not None:
+                found[tag_id] = (pick, False)
+
+    out: list[TagDetection] = []
+    for tag_id in sorted(found):
+        corners, from_roi = found[tag_id]
+        s = sizes.get(tag_id) if sizes is not None else float(size_m)  # type: ignore[arg-type]
+        if s is None:
+            continue
+        pose = tag_pose(corners.corners_px, s, camera)
+        if pose is None:
+            continue
+        out.append(
+            TagDetection(
+                tag_id=tag_id,
+                corners_px=corners.corners_px,
+                T_cam_tag=pose[0],
+                reprojection_error_px=pose[1],
+                decision_margin=corners.decision_margin,
+                size_m=s,
+                from_roi=from_roi,
+            )
+        )
+    return out
+
+
+def expected_corners_px(camera: CameraModel, T_cam_tag: Array, size_m: float) -> Array:
+    """(4, 2) pixels where a tag at ``T_cam_tag`` should appear (NaN rows behind the camera)."""
+    return camera.project(transform_points(np.asarray(T_cam_tag), tag_corners_tag(size_m)))

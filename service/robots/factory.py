@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from urllib.parse import urlsplit
 
@@ -15,7 +16,8 @@ from service.robots.motion import MotionLimits
 from service.robots.protocol import RobotAdapter
 from service.robots.sim import ReachLimits, SimRobot
 
-ADAPTERS = ("sim", "http")
+ADAPTERS = ("sim", "http", "none")
+_KEYS = {"adapter", "base_url", "timeout_s"}
 
 
 def make_robot(
@@ -27,27 +29,40 @@ def make_robot(
     T_base_ee: ArrayLike | None = None,
     limits: MotionLimits | None = None,
     reach: ReachLimits | None = None,
-    move_timeout_s: float = 120.0,
-) -> RobotAdapter:
-    """``{adapter: sim}`` or ``{adapter: http, base_url: URL}`` -> a robot adapter.
+) -> RobotAdapter | None:
+    """``{adapter: sim}`` / ``{adapter: http, base_url: URL}`` -> an adapter; ``none`` -> None.
 
-    ``key`` names the settings in errors (e.g. ``rigs[0].robot``). ``clock``, ``T_base_ee``,
-    ``limits`` and ``reach`` shape the simulated robot; ``transport`` the HTTP one;
-    ``move_timeout_s`` bounds one motion for both. A wrong value raises ``InvalidConfig``
-    naming the key.
+    ``timeout_s`` (optional, default 120) bounds one whole motion. ``key`` names the settings
+    in errors (e.g. ``rigs[0].robot``). ``clock``, ``T_base_ee``, ``limits`` and ``reach``
+    shape the simulated robot, ``transport`` the HTTP one. A wrong value raises
+    ``InvalidConfig`` naming the key. A rig's config model passes ``model_dump()``.
     """
-    adapter = settings.get("adapter")
+    extra = sorted(set(settings) - _KEYS)
+    if extra:
+        raise InvalidConfig(
+            f"{key}.{extra[0]}",
+            settings[extra[0]],
+            f"unknown key (allowed: {', '.join(sorted(_KEYS))})",
+        )
+    timeout = settings.get("timeout_s", 120.0)
+    if (
+        isinstance(timeout, bool)
+        or not isinstance(timeout, int | float)
+        or not (math.isfinite(timeout) and timeout > 0)
+    ):
+        raise InvalidConfig(f"{key}.timeout_s", timeout, "must be a positive number of seconds")
+    adapter = settings.get("adapter", "sim")
+    if adapter == "none":
+        return None
     if adapter == "sim":
-        _no_other_keys(settings, key, {"adapter"})
         return SimRobot(
             T_base_ee=T_base_ee,
             clock=clock,
             limits=limits,
             reach=reach,
-            move_timeout_s=move_timeout_s,
+            move_timeout_s=float(timeout),
         )
     if adapter == "http":
-        _no_other_keys(settings, key, {"adapter", "base_url"})
         base_url = settings.get("base_url")
         if not isinstance(base_url, str) or not base_url:
             raise InvalidConfig(
@@ -60,15 +75,5 @@ def make_robot(
                 base_url,
                 "must be an http:// or https:// URL with a host, e.g. http://127.0.0.1:9100",
             )
-        return HttpRobot(base_url, transport=transport, move_timeout_s=move_timeout_s)
+        return HttpRobot(base_url, transport=transport, move_timeout_s=float(timeout))
     raise InvalidConfig(f"{key}.adapter", adapter, f"must be one of {', '.join(ADAPTERS)}")
-
-
-def _no_other_keys(settings: Mapping[str, object], key: str, allowed: set[str]) -> None:
-    extra = sorted(set(settings) - allowed)
-    if extra:
-        raise InvalidConfig(
-            f"{key}.{extra[0]}",
-            settings[extra[0]],
-            f"unknown key for the {settings['adapter']} adapter (allowed: {', '.join(sorted(allowed))})",
-        )

@@ -18,6 +18,9 @@ app = typer.Typer(
 
 def _register() -> None:
     """Attach every command module to ``app`` (imported here so ``--help`` stays quick to load)."""
+    from service.cli import sim
+
+    app.add_typer(sim.app, name="sim")
 
 
 def main() -> None:

@@ -23,6 +23,7 @@ from service.config.models import (
     Thresholds,
     TokenConfig,
 )
+from service.config.nominal import nominal_cameras, nominal_tag_references
 from service.config.pose import INVALID_POSE, Pose, pose_json
 
 __all__ = [
@@ -47,6 +48,8 @@ __all__ = [
     "Thresholds",
     "TokenConfig",
     "load_settings",
+    "nominal_cameras",
+    "nominal_tag_references",
     "parse_settings",
     "pose_json",
 ]

@@ -1,0 +1,108 @@
+"""Engines and units of work, on SQLite and PostgreSQL alike.
+
+SQLite: every connection gets WAL, foreign keys, a busy timeout and ``synchronous=FULL``.
+Write units of work begin with ``BEGIN IMMEDIATE``: a transaction that reads and then writes
+would otherwise try to upgrade its lock and get SQLITE_BUSY at once, ignoring the busy timeout.
+Reads begin deferred, so WAL readers never wait for the writer. PostgreSQL: plain read committed;
+code that must serialise (activation, episode start) locks the rig's row.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import Engine, create_engine, event, text
+from sqlalchemy.engine import make_url
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.storage.uow import UnitOfWork
+
+#: Milliseconds a SQLite writer waits for the lock before giving up.
+SQLITE_BUSY_TIMEOUT_MS = 30_000
+_WRITE = "calwatch_write"
+
+Clock = Callable[[], float]
+
+
+def make_engine(url: str, *, echo: bool = False) -> Engine:
+    """An engine for ``url`` with Calwatch's connection settings."""
+    u = make_url(url)
+    if u.get_backend_name() == "sqlite":
+        if u.database and u.database != ":memory:":
+            Path(u.database).parent.mkdir(parents=True, exist_ok=True)
+        engine = create_engine(
+            u, echo=echo, connect_args={"timeout": SQLITE_BUSY_TIMEOUT_MS / 1000}
+        )
+        _sqlite_hooks(engine)
+        return engine
+    return create_engine(u, echo=echo, pool_pre_ping=True, pool_size=10, max_overflow=20)
+
+
+def _sqlite_hooks(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def _on_connect(dbapi_conn: Any, _record: Any) -> None:
+        # Hand transaction control to SQLAlchemy (the "begin" hook below) instead of pysqlite.
+        dbapi_conn.isolation_level = None
+        cur = dbapi_conn.cursor()
+        cur.execute("PRAGMA journal_mode=WAL")
+        cur.execute("PRAGMA foreign_keys=ON")
+        cur.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
+        cur.execute("PRAGMA synchronous=FULL")
+        cur.close()
+
+    @event.listens_for(engine, "begin")
+    def _on_begin(conn: Any) -> None:
+        mode = "IMMEDIATE" if conn.get_execution_options().get(_WRITE) else "DEFERRED"
+        conn.exec_driver_sql(f"BEGIN {mode}")
+
+
+class Database:
+    """One database: its engine, read and write units of work, and a clock for timestamps.
+
+    ``clock`` returns Unix seconds; every time the service stamps comes from it.
+    """
+
+    def __init__(self, url: str, *, clock: Clock, echo: bool = False) -> None:
+        self.url = url
+        self.engine = make_engine(url, echo=echo)
+        self.clock = clock
+        self._read = sessionmaker(bind=self.engine, expire_on_commit=False, autoflush=False)
+        self._write = sessionmaker(
+            bind=self.engine.execution_options(**{_WRITE: True}),
+            expire_on_commit=False,
+            autoflush=False,
+        )
+
+    @property
+    def dialect(self) -> str:
+        return self.engine.dialect.name
+
+    @contextmanager
+    def write(self) -> Iterator[UnitOfWork]:
+        """A unit of work that may write: commits once at the end, rolls back on any error."""
+        with self._write() as session, session.begin():
+            yield UnitOfWork(session, clock=self.clock)
+
+    @contextmanager
+    def read(self) -> Iterator[UnitOfWork]:
+        """A read-only unit of work (rolled back at the end)."""
+        with self._read() as session:
+            try:
+                yield UnitOfWork(session, clock=self.clock)
+            finally:
+                session.rollback()
+
+    def session(self, *, write: bool) -> Session:
+        """A bare session for code that manages its own transaction (migrations, tests)."""
+        return self._write() if write else self._read()
+
+    def ping(self) -> None:
+        """Raise if the database cannot be reached."""
+        with self.engine.connect() as conn:
+            conn.execute(text("SELECT 1"))
+
+    def dispose(self) -> None:
+        self.engine.dispose()

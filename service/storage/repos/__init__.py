@@ -1,0 +1,1 @@
+"""Repositories: all the SQL of Calwatch, one module per aggregate."""

@@ -68,11 +68,21 @@ class OutboxStore(Protocol):
         """The receiver accepted it: it is never sent again."""
 
     def reschedule(
-        self, entry_id: str, *, attempts: int, next_attempt_at: float, error: str
+        self,
+        entry_id: str,
+        *,
+        now: float,
+        attempts: int,
+        next_attempt_at: float,
+        error: str,
+        status: int | None = None,
     ) -> None:
-        """Try again at ``next_attempt_at``; ``attempts`` so far; ``error`` the last failure."""
+        """Try again at ``next_attempt_at``; ``attempts`` so far; ``error`` (and the HTTP
+        ``status``, if any) of the last failure, which happened at ``now``."""
 
-    def mark_failed(self, entry_id: str, *, now: float, attempts: int, error: str) -> None:
+    def mark_failed(
+        self, entry_id: str, *, now: float, attempts: int, error: str, status: int | None = None
+    ) -> None:
         """It will never be delivered (refused, expired, or its sink is gone)."""
 
     def disable_sink(self, sink: str, *, now: float, reason: str) -> None:
@@ -166,14 +176,26 @@ class DeliveryWorker:
             )
             with self.unit_of_work() as store:
                 store.disable_sink(entry.sink, now=now, reason=outcome.detail)
-                store.mark_failed(entry.id, now=now, attempts=attempts, error=outcome.detail)
+                store.mark_failed(
+                    entry.id,
+                    now=now,
+                    attempts=attempts,
+                    error=outcome.detail,
+                    status=outcome.status,
+                )
             gone.add(entry.sink)
             report.disabled_sinks.append(entry.sink)
             report.failed.append(entry.id)
         elif outcome.kind is OutcomeKind.PERMANENT:
             log.error("alert %s refused by sink %s: %s", entry.event.id, entry.sink, outcome.detail)
             with self.unit_of_work() as store:
-                store.mark_failed(entry.id, now=now, attempts=attempts, error=outcome.detail)
+                store.mark_failed(
+                    entry.id,
+                    now=now,
+                    attempts=attempts,
+                    error=outcome.detail,
+                    status=outcome.status,
+                )
             report.failed.append(entry.id)
         else:
             at = self.schedule.next_attempt_at(
@@ -187,12 +209,19 @@ class DeliveryWorker:
                 why = f"gave up after {attempts} attempts: {outcome.detail}"
                 log.error("alert %s to sink %s %s", entry.event.id, entry.sink, why)
                 with self.unit_of_work() as store:
-                    store.mark_failed(entry.id, now=now, attempts=attempts, error=why)
+                    store.mark_failed(
+                        entry.id, now=now, attempts=attempts, error=why, status=outcome.status
+                    )
                 report.failed.append(entry.id)
             else:
                 with self.unit_of_work() as store:
                     store.reschedule(
-                        entry.id, attempts=attempts, next_attempt_at=at, error=outcome.detail
+                        entry.id,
+                        now=now,
+                        attempts=attempts,
+                        next_attempt_at=at,
+                        error=outcome.detail,
+                        status=outcome.status,
                     )
                 report.rescheduled.append(entry.id)
 
@@ -206,6 +235,7 @@ class DeliveryWorker:
         with self.unit_of_work() as store:
             store.reschedule(
                 entry.id,
+                now=now,
                 attempts=entry.attempts,
                 next_attempt_at=now,
                 error="not attempted: the run's time budget was spent",

@@ -18,6 +18,7 @@ import uuid
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import Protocol
 
 
 class AlertKind(StrEnum):
@@ -78,11 +79,39 @@ class RuleConfig:
             raise ValueError(f"critical_ratio must be finite and > 1 (got {self.critical_ratio})")
 
 
+class MetricLike(Protocol):
+    """What the rules read of a metric (``service.monitoring``'s and storage's both fit)."""
+
+    @property
+    def camera_id(self) -> str | None:
+        """The camera it measures (None: the whole rig)."""
+
+    @property
+    def kind(self) -> str:
+        """API.md's metric kind, e.g. ``fixed_tag_drift_mm``."""
+
+    @property
+    def value(self) -> float | None:
+        """None when it could not be measured."""
+
+    @property
+    def unit(self) -> str:
+        """As the kind's name says (mm, deg, ms, px)."""
+
+    @property
+    def threshold(self) -> float | None:
+        """The configured limit."""
+
+    @property
+    def flagged(self) -> bool:
+        """The value broke its threshold."""
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class MetricResult:
     """One metric of an analysed episode, as API.md's metric object (``value`` may be None)."""
 
-    camera_id: str
+    camera_id: str | None
     kind: str
     value: float | None
     unit: str
@@ -142,7 +171,7 @@ class Decision:
 class _Reading:
     """The worst flagged metric (or the evidence of a clean one) of one camera and alert kind."""
 
-    flagged: tuple[MetricResult, ...] = field(default=())
+    flagged: tuple[MetricLike, ...] = field(default=())
     clean: bool = False
 
 
@@ -150,7 +179,7 @@ def _new_id() -> str:
     return uuid.uuid4().hex
 
 
-def severity_of(metric: MetricResult, config: RuleConfig) -> Severity:
+def severity_of(metric: MetricLike, config: RuleConfig) -> Severity:
     """``critical`` at ``critical_ratio`` times the threshold or more, else ``warning``."""
     if metric.value is None or metric.threshold is None or metric.threshold <= 0:
         return Severity.WARNING
@@ -158,7 +187,7 @@ def severity_of(metric: MetricResult, config: RuleConfig) -> Severity:
     return Severity.CRITICAL if ratio >= config.critical_ratio else Severity.WARNING
 
 
-def _ratio(metric: MetricResult) -> float:
+def _ratio(metric: MetricLike) -> float:
     if metric.value is None or metric.threshold is None or metric.threshold <= 0:
         return 0.0
     return abs(metric.value) / metric.threshold
@@ -168,22 +197,22 @@ def _format(value: float | None) -> str:
     return "n/a" if value is None else f"{value:.3g}"
 
 
-def _drift_summary(kind: AlertKind, rig_id: str, metric: MetricResult, episode_id: str) -> str:
+def _drift_summary(kind: AlertKind, rig_id: str, metric: MetricLike, episode_id: str) -> str:
     what = {
         AlertKind.FIXED_TAG_DRIFT: "fixed-tag drift",
         AlertKind.WRIST_KINEMATIC_DRIFT: "kinematic discrepancy",
         AlertKind.TEMPORAL_OFFSET: "temporal offset",
     }[kind]
     return (
-        f"{rig_id}/{metric.camera_id}: {what} {metric.kind} = {_format(metric.value)} "
+        f"{rig_id}/{metric.camera_id or 'rig'}: {what} {metric.kind} = {_format(metric.value)} "
         f"{metric.unit} (threshold {_format(metric.threshold)} {metric.unit}) "
         f"in episode {episode_id}"
     )
 
 
-def _readings(metrics: Iterable[MetricResult]) -> dict[tuple[str, AlertKind], _Reading]:
+def _readings(metrics: Iterable[MetricLike]) -> dict[tuple[str | None, AlertKind], _Reading]:
     """Group an episode's metrics by (camera, alert kind)."""
-    out: dict[tuple[str, AlertKind], _Reading] = {}
+    out: dict[tuple[str | None, AlertKind], _Reading] = {}
     for m in metrics:
         kind = METRIC_ALERT_KIND.get(m.kind)
         if kind is None:
@@ -205,7 +234,7 @@ def evaluate_episode(
     *,
     rig_id: str,
     episode_id: str,
-    metrics: Sequence[MetricResult],
+    metrics: Sequence[MetricLike],
     firing: Iterable[Alert],
     now: float,
     config: RuleConfig,
@@ -222,7 +251,9 @@ def evaluate_episode(
     fired: list[Alert] = []
     kept: list[Alert] = []
     resolved: list[Alert] = []
-    for (camera_id, kind), reading in sorted(_readings(metrics).items()):
+    readings = _readings(metrics)
+    for camera_id, kind in sorted(readings, key=lambda k: (k[0] or "", k[1].value)):
+        reading = readings[(camera_id, kind)]
         alert = current.get((rig_id, camera_id, kind))
         if reading.flagged:
             worst = max(reading.flagged, key=_ratio)

@@ -66,13 +66,22 @@ class InMemoryOutbox:
         r.entry = dataclasses.replace(r.entry, attempts=attempts)
 
     def reschedule(
-        self, entry_id: str, *, attempts: int, next_attempt_at: float, error: str
+        self,
+        entry_id: str,
+        *,
+        now: float,
+        attempts: int,
+        next_attempt_at: float,
+        error: str,
+        status: int | None = None,
     ) -> None:
         r = self.rows[entry_id]
         r.entry = dataclasses.replace(r.entry, attempts=attempts, next_attempt_at=next_attempt_at)
         r.last_error = error
 
-    def mark_failed(self, entry_id: str, *, now: float, attempts: int, error: str) -> None:
+    def mark_failed(
+        self, entry_id: str, *, now: float, attempts: int, error: str, status: int | None = None
+    ) -> None:
         r = self.rows[entry_id]
         r.state, r.last_error = "failed", error
         r.entry = dataclasses.replace(r.entry, attempts=attempts)

@@ -115,7 +115,7 @@ class SimRobot:
         self._motions: deque[Motion] = deque(maxlen=history)
         self._lock = threading.Lock()
         self._stop_event = threading.Event()
-        self._busy = False
+        self._active_move: int | None = None  # the move a call is executing, if any
         self._hanging = False
         self.moves_requested = 0
         self.moves_completed = 0
@@ -137,7 +137,7 @@ class SimRobot:
             raise InvalidPose(f"move target: {e}") from None
         with self._lock:
             now = self.clock.now()
-            if self._busy:
+            if self._active_move is not None:
                 raise RobotRejected("the robot is already executing a move; wait or stop it first")
             self.moves_requested += 1
             n = self.moves_requested
@@ -153,7 +153,7 @@ class SimRobot:
                 )
             hang = n in self.faults.hang_on_move
             self._stop_event.clear()
-            self._busy = True
+            self._active_move = n
             self._hanging = hang
             duration_s = math.inf
             if not hang:
@@ -175,8 +175,9 @@ class SimRobot:
                 )
         finally:
             with self._lock:
-                self._busy = False
-                self._hanging = False
+                if self._active_move == n:
+                    self._active_move = None
+                    self._hanging = False
         with self._lock:
             self.moves_completed += 1
             now = self.clock.now()
@@ -214,6 +215,8 @@ class SimRobot:
             now = self.clock.now()
             if self._motions and self._motions[-1].t_end_s > now:
                 self._motions[-1] = self._motions[-1].stopped_at(now)
+            self._active_move = None
+            self._hanging = False
             self._stop_event.set()
 
     def _moving(self, now: float) -> bool:

@@ -9,6 +9,7 @@ Moves take realistic time on the wall clock, or ``time_scale`` times less.
 from __future__ import annotations
 
 import json
+import socket
 import threading
 from typing import Any, Literal
 
@@ -189,17 +190,26 @@ def make_bridge_robot(
     )
 
 
-def serve(robot: SimRobot, *, host: str = "127.0.0.1", port: int = 9100) -> None:
-    """Serve the bridge until interrupted; a hang in progress is released on shutdown."""
-    config = uvicorn.Config(
-        create_app(robot),
-        host=host,
-        port=port,
-        log_level="warning",
-        timeout_graceful_shutdown=1,
-    )
+def bind(host: str, port: int) -> socket.socket:
+    """A listening TCP socket on ``host:port`` (port 0: any free port); OSError if taken."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind((host, port))
+        sock.listen(128)
+    except OSError:
+        sock.close()
+        raise
+    return sock
+
+
+def serve(robot: SimRobot, sock: socket.socket) -> None:
+    """Serve the bridge on ``sock`` until interrupted; a hang in progress is released on exit."""
+    config = uvicorn.Config(create_app(robot), log_level="warning", timeout_graceful_shutdown=1)
     server = uvicorn.Server(config)
     try:
-        server.run()
+        server.run(sockets=[sock])
     finally:
         robot.stop()
+        sock.close()

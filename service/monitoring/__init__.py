@@ -1,1 +1,63 @@
-"""Drift and clock monitors: pure functions over detections, robot states and a calibration."""
+"""Drift and clock monitors: pure functions over detections, robot states and a calibration.
+
+Every monitor returns a :class:`Metric` (API.md's metric kinds); flags are ``|value| >
+threshold``. The calibration is read through structural protocols, so
+``service.calibration.model.CameraCalibration`` and ``TagReference`` go in as they are.
+"""
+
+from service.monitoring.fixed import (
+    camera_motion,
+    ee_projection,
+    establish_camera_references,
+    fixed_tag_drift,
+    observed_tag_poses,
+)
+from service.monitoring.led import LedRegion, led_intensity, led_transitions, temporal_skews
+from service.monitoring.poses import average_pose, camera_pose_from_tags, rigid_fit
+from service.monitoring.types import (
+    UNITS,
+    CameraCalibrationLike,
+    EstablishedReference,
+    FrameTags,
+    Metric,
+    RobotTrajectory,
+    TagReferenceLike,
+    exceeds,
+    make_metric,
+)
+from service.monitoring.wrist import (
+    camera_positions_from_tags,
+    establish_rig_references,
+    temporal_offset,
+    wrist_discrepancy,
+    wrist_discrepancy_window,
+)
+
+__all__ = [
+    "UNITS",
+    "CameraCalibrationLike",
+    "EstablishedReference",
+    "FrameTags",
+    "LedRegion",
+    "Metric",
+    "RobotTrajectory",
+    "TagReferenceLike",
+    "average_pose",
+    "camera_motion",
+    "camera_pose_from_tags",
+    "camera_positions_from_tags",
+    "ee_projection",
+    "establish_camera_references",
+    "establish_rig_references",
+    "exceeds",
+    "fixed_tag_drift",
+    "led_intensity",
+    "led_transitions",
+    "make_metric",
+    "observed_tag_poses",
+    "rigid_fit",
+    "temporal_offset",
+    "temporal_skews",
+    "wrist_discrepancy",
+    "wrist_discrepancy_window",
+]

@@ -1,0 +1,227 @@
+"""Fixed-camera monitors: tag drift, the camera motion that explains it, the ee-tag projection.
+
+A fixed camera (``parent == "base"``) sees fixed tags; through the pinned calibration each tag
+lands somewhere in the base frame. If the camera was bumped, every tag appears to move with it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.geometry import (
+    interpolate_poses,
+    invert,
+    rotation_angle_rad,
+    transform_points,
+)
+from service.monitoring.poses import average_pose, rigid_fit
+from service.monitoring.types import (
+    CameraCalibrationLike,
+    EstablishedReference,
+    FrameTags,
+    Metric,
+    RobotTrajectory,
+    TagReferenceLike,
+    frames_of,
+    make_metric,
+)
+from service.vision.targets import tag_corners_tag
+
+Array = NDArray[np.float64]
+
+PARENT_BASE = "base"
+
+
+def _require_fixed(cal: CameraCalibrationLike) -> None:
+    if cal.parent != PARENT_BASE:
+        raise ValueError(
+            f"camera {cal.camera_id} has parent {cal.parent!r}; fixed-camera monitors need "
+            f"parent {PARENT_BASE!r}"
+        )
+
+
+def observed_tag_poses(
+    cal: CameraCalibrationLike, frames: Sequence[FrameTags], *, ignore: frozenset[int] = frozenset()
+) -> dict[int, tuple[Array, int]]:
+    """Per tag id: its mean ``T_base_tag`` as this fixed camera sees it, and the frame count."""
+    _require_fixed(cal)
+    by_tag: dict[int, list[Array]] = {}
+    for f in frames_of(frames, cal.camera_id):
+        for d in f.detections:
+            if d.tag_id not in ignore:
+                by_tag.setdefault(d.tag_id, []).append(cal.T_parent_camera @ d.T_cam_tag)
+    return {k: (average_pose(v), len(v)) for k, v in by_tag.items()}
+
+
+def establish_camera_references(
+    cal: CameraCalibrationLike,
+    frames: Sequence[FrameTags],
+    *,
+    tag_ids: frozenset[int] | None = None,
+    min_frames: int = 3,
+) -> list[EstablishedReference]:
+    """This fixed camera's reference for every fixed tag it saw in at least ``min_frames`` frames."""
+    obs = observed_tag_poses(cal, frames)
+    return [
+        EstablishedReference(tag_id=k, camera_id=cal.camera_id, T_base_tag=T, n_frames=n)
+        for k, (T, n) in sorted(obs.items())
+        if n >= min_frames and (tag_ids is None or k in tag_ids)
+    ]
+
+
+def _refs_for(cal: CameraCalibrationLike, refs: Sequence[TagReferenceLike]) -> dict[int, Array]:
+    return {r.tag_id: np.asarray(r.T_base_tag) for r in refs if r.camera_id == cal.camera_id}
+
+
+def _frames_with(cal: CameraCalibrationLike, frames: Sequence[FrameTags], ids: set[int]) -> int:
+    return sum(
+        1 for f in frames_of(frames, cal.camera_id) if any(d.tag_id in ids for d in f.detections)
+    )
+
+
+def fixed_tag_drift(
+    cal: CameraCalibrationLike,
+    frames: Sequence[FrameTags],
+    refs: Sequence[TagReferenceLike],
+    *,
+    threshold_mm: float | None,
+) -> Metric:
+    """``fixed_tag_drift_mm``: max over tags of |mean seen position - reference position|."""
+    ref = _refs_for(cal, refs)
+    obs = {k: v for k, v in observed_tag_poses(cal, frames).items() if k in ref}
+    n = _frames_with(cal, frames, set(ref))
+    if not obs:
+        return make_metric(
+            "fixed_tag_drift_mm",
+            cal.camera_id,
+            None,
+            threshold_mm,
+            0,
+            {"reason": "no_reference_tags_seen", "reference_tags": sorted(ref)},
+        )
+    per_tag = {
+        k: 1000.0 * float(np.linalg.norm(T[:3, 3] - ref[k][:3, 3])) for k, (T, _) in obs.items()
+    }
+    worst = max(per_tag, key=lambda k: per_tag[k])
+    return make_metric(
+        "fixed_tag_drift_mm",
+        cal.camera_id,
+        per_tag[worst],
+        threshold_mm,
+        n,
+        {
+            "per_tag_mm": {str(k): round(v, 4) for k, v in sorted(per_tag.items())},
+            "worst_tag": worst,
+            "tags_missing": sorted(set(ref) - set(obs)),
+        },
+    )
+
+
+def camera_motion(
+    cal: CameraCalibrationLike,
+    frames: Sequence[FrameTags],
+    refs: Sequence[TagReferenceLike],
+    *,
+    shift_threshold_mm: float | None,
+    rotation_threshold_deg: float | None,
+) -> tuple[Metric, Metric]:
+    """``camera_shift_mm`` and ``camera_rotation_deg``: the rigid camera motion that explains
+    the tags' apparent motion.
+
+    The tags' corners (their reference poses and their seen poses, in the base frame) are fitted
+    by one rigid transform M with p_seen = M p_ref. A camera that actually moved to
+    ``T_base_cam_true`` shows every tag at ``T_base_cam @ inv(T_base_cam_true) @ p_ref``, so
+    ``inv(M)`` is the camera's motion in the base frame: the shift is how far it carries the
+    camera centre, the rotation its angle. One tag is enough (four corners); more tags
+    condition the rotation better.
+    """
+    ref = _refs_for(cal, refs)
+    obs = {k: v for k, v in observed_tag_poses(cal, frames).items() if k in ref}
+    n = _frames_with(cal, frames, set(ref))
+    if not obs:
+        why: dict[str, Any] = {"reason": "no_reference_tags_seen"}
+        return (
+            make_metric("camera_shift_mm", cal.camera_id, None, shift_threshold_mm, 0, why),
+            make_metric("camera_rotation_deg", cal.camera_id, None, rotation_threshold_deg, 0, why),
+        )
+    # A fixed 0.1 m square in each tag frame: the same lever arm whatever the printed size.
+    size = 0.1
+    local = np.vstack([tag_corners_tag(size), [[0.0, 0.0, 0.0]]])  # (5, 3)
+    p_ref = np.concatenate([transform_points(ref[k], local) for k in sorted(obs)])
+    p_seen = np.concatenate([transform_points(obs[k][0], local) for k in sorted(obs)])
+    M = rigid_fit(p_ref, p_seen)
+    motion = invert(M)  # camera motion in the base frame
+    c = cal.T_parent_camera[:3, 3]
+    shift_mm = 1000.0 * float(np.linalg.norm(transform_points(motion, c[None])[0] - c))
+    rot_deg = float(np.degrees(rotation_angle_rad(np.eye(3), motion[:3, :3])))
+    residual_mm = 1000.0 * float(
+        np.sqrt(np.mean(np.sum((transform_points(M, p_ref) - p_seen) ** 2, axis=1)))
+    )
+    detail: dict[str, Any] = {
+        "tags": sorted(obs),
+        "translation_base_mm": [round(1000.0 * float(x), 4) for x in motion[:3, 3]],
+        "fit_residual_mm": round(residual_mm, 4),
+    }
+    return (
+        make_metric("camera_shift_mm", cal.camera_id, shift_mm, shift_threshold_mm, n, detail),
+        make_metric(
+            "camera_rotation_deg", cal.camera_id, rot_deg, rotation_threshold_deg, n, detail
+        ),
+    )
+
+
+def ee_projection(
+    cal: CameraCalibrationLike,
+    frames: Sequence[FrameTags],
+    robot: RobotTrajectory,
+    *,
+    ee_tag_id: int,
+    ee_tag_size_m: float,
+    T_ee_tag: Array,
+    threshold_px: float | None,
+) -> Metric:
+    """``ee_projection_px``: median over frames of the RMS distance between the ee tag's
+    corners projected from FK (``inv(T_base_cam) @ T_base_ee(t) @ T_ee_tag``) and detected."""
+    _require_fixed(cal)
+    hits = [
+        (f.timestamp_s, d)
+        for f in frames_of(frames, cal.camera_id)
+        for d in f.detections
+        if d.tag_id == ee_tag_id
+    ]
+    hits = [(t, d) for t, d in hits if bool(robot.covers(t))]
+    if not hits:
+        return make_metric(
+            "ee_projection_px", cal.camera_id, None, threshold_px, 0, {"reason": "ee_tag_not_seen"}
+        )
+    ts = np.array([t for t, _ in hits])
+    T_base_ee = interpolate_poses(robot.times_s, robot.T_base_ee, ts)  # (M, 4, 4)
+    T_cam_base = invert(cal.T_parent_camera)
+    corners_tag = tag_corners_tag(ee_tag_size_m)
+    errs = []
+    for (_, d), T_be in zip(hits, T_base_ee, strict=True):
+        px = cal.intrinsics.project(transform_points(T_cam_base @ T_be @ T_ee_tag, corners_tag))
+        errs.append(float(np.sqrt(np.mean(np.sum((px - d.corners_px) ** 2, axis=1)))))
+    e = np.asarray(errs)
+    e = e[np.isfinite(e)]
+    if e.size == 0:
+        return make_metric(
+            "ee_projection_px",
+            cal.camera_id,
+            None,
+            threshold_px,
+            0,
+            {"reason": "ee_tag_behind_camera"},
+        )
+    return make_metric(
+        "ee_projection_px",
+        cal.camera_id,
+        float(np.median(e)),
+        threshold_px,
+        int(e.size),
+        {"p95_px": round(float(np.percentile(e, 95)), 4)},
+    )

@@ -138,7 +138,8 @@ class DeliveryWorker:
             now = self.clock()
             sink = self.sinks.get(entry.sink)
             if entry.sink in gone:
-                self._finish_failed(entry, now, "its sink was disabled (410 Gone)", report)
+                # held, not dropped: it goes out if an operator re-enables the sink
+                self._give_back(entry, now, report, why="its sink is disabled (410 Gone)")
                 continue
             if sink is None:
                 self._finish_failed(
@@ -146,7 +147,7 @@ class DeliveryWorker:
                 )
                 continue
             if now - started >= self.time_budget_s:
-                self._give_back(entry, now, report)
+                self._give_back(entry, now, report, why="the run's time budget was spent")
                 continue
             outcome = self._attempt(sink, entry)
             self._record(entry, outcome, report, gone)
@@ -231,14 +232,14 @@ class DeliveryWorker:
             store.mark_failed(entry.id, now=now, attempts=entry.attempts, error=why)
         report.failed.append(entry.id)
 
-    def _give_back(self, entry: OutboxEntry, now: float, report: RunReport) -> None:
+    def _give_back(self, entry: OutboxEntry, now: float, report: RunReport, *, why: str) -> None:
         with self.unit_of_work() as store:
             store.reschedule(
                 entry.id,
                 now=now,
                 attempts=entry.attempts,
                 next_attempt_at=now,
-                error="not attempted: the run's time budget was spent",
+                error=f"not attempted: {why}",
             )
         report.returned.append(entry.id)
 

@@ -213,7 +213,10 @@ def test_410_disables_the_sink_and_others_go_on(caplog: pytest.LogCaptureFixture
     assert len(gone_calls) == 1  # the first 410 stops the rest of that sink
     assert sorted(ok_calls) == ["a.firing", "b.firing", "c.firing"]
     assert report.disabled_sinks == ["dead"] and "dead" in outbox.disabled
-    assert all(outbox.state_of(f"{x}.firing:dead") == "failed" for x in "abc")
+    assert outbox.state_of("a.firing:dead") == "failed"
+    # the others are held for the sink, not attempted and not dropped
+    assert [outbox.rows[f"{x}.firing:dead"].entry.attempts for x in "bc"] == [0, 0]
+    assert all(outbox.state_of(f"{x}.firing:dead") == "pending" for x in "bc")
     assert any("410 Gone" in r.getMessage() and r.levelno == logging.ERROR for r in caplog.records)
     # new events for a disabled sink are never claimed
     outbox.add(entries_for([event("d")], ["dead"], clock()))

@@ -1,0 +1,169 @@
+"""The SQL outbox under the real delivery worker, on SQLite and PostgreSQL."""
+
+from __future__ import annotations
+
+import base64
+import random
+from typing import Any
+
+import httpx
+import pytest
+
+from service.alerts.delivery import DeliveryWorker, entries_for
+from service.alerts.events import AlertEvent, EventType, Links
+from service.alerts.rules import Alert, AlertKind, Severity
+from service.alerts.signing import WebhookSecret
+from service.alerts.sinks import WebhookSink
+from service.storage import Database
+from service.storage.outbox import OutboxRepository, outbox_units
+from service.storage.tables import OutboxEvent
+
+SECRET = "whsec_" + base64.b64encode(bytes(range(32))).decode()
+
+
+def event(alert_id: str = "a1") -> AlertEvent:
+    alert = Alert(
+        id=alert_id,
+        rig_id="arm-1",
+        camera_id="overhead",
+        kind=AlertKind.FIXED_TAG_DRIFT,
+        severity=Severity.WARNING,
+        summary="drift 2.6 mm",
+        started_at=1_765_000_000.0,
+        value=2.6,
+        threshold=2.0,
+        unit="mm",
+        episode_id="ep-1",
+    )
+    return AlertEvent.of(alert, EventType.FIRING, 1_765_000_000.0)
+
+
+def sink(name: str, statuses: list[int], seen: list[str], clock: Any) -> WebhookSink:
+    def handler(req: httpx.Request) -> httpx.Response:
+        seen.append(req.headers["webhook-id"])
+        return httpx.Response(statuses.pop(0) if statuses else 200)
+
+    return WebhookSink(
+        name=name,
+        url="http://rx/hook",
+        secret=WebhookSecret.parse(SECRET),
+        links=Links(base_url="http://cw"),
+        client=httpx.Client(transport=httpx.MockTransport(handler)),
+        clock=clock,
+    )
+
+
+def test_outbox_write_commits_with_its_cause_or_not_at_all(migrated_db: Database) -> None:
+    db = migrated_db
+    with pytest.raises(RuntimeError), db.write() as uow:
+        OutboxRepository(uow.session).add(entries_for([event()], ["wh"], db.clock()))
+        raise RuntimeError("the cause's transaction fails")
+    with db.read() as uow:
+        assert OutboxRepository(uow.session).pending_count() == 0
+    with db.write() as uow:
+        repo = OutboxRepository(uow.session)
+        assert len(repo.add(entries_for([event()], ["wh", "log"], db.clock()))) == 2
+        assert (
+            repo.add(entries_for([event()], ["wh"], db.clock())) == []
+        )  # same change twice: no new row
+    with db.read() as uow:
+        assert OutboxRepository(uow.session).pending_count() == 2
+
+
+def test_retries_are_recorded_and_survive_a_restart(migrated_db: Database) -> None:
+    db = migrated_db
+    clock = db.clock
+    with db.write() as uow:
+        OutboxRepository(uow.session).add(entries_for([event()], ["wh"], clock()))
+    seen: list[str] = []
+    worker = DeliveryWorker(
+        unit_of_work=outbox_units(db),
+        sinks={"wh": sink("wh", [503, 503], seen, clock)},
+        clock=clock,
+        rng=random.Random(0),
+    )
+    assert len(worker.run_once().rescheduled) == 1
+    clock.advance(6.0)
+    assert len(worker.run_once().rescheduled) == 1
+    with db.read() as uow:
+        row = uow.session.query(OutboxEvent).one()
+        assert (row.attempts, row.last_status, row.delivered_at) == (2, 503, None)
+        assert row.next_attempt_at.timestamp() >= clock() - 6.0 + 300.0 - 1e-6
+    # "restart": a new Database and worker on the same URL; nothing is held in memory
+    db2 = Database(db.url, clock=clock)
+    try:
+        clock.advance(400.0)
+        worker2 = DeliveryWorker(
+            unit_of_work=outbox_units(db2),
+            sinks={"wh": sink("wh", [], seen, clock)},
+            clock=clock,
+            rng=random.Random(0),
+        )
+        assert len(worker2.run_once().delivered) == 1
+        with db2.read() as uow:
+            row = uow.session.query(OutboxEvent).one()
+            assert row.attempts == 3 and row.delivered_at is not None and row.last_error is None
+            assert OutboxRepository(uow.session).pending_count() == 0
+    finally:
+        db2.dispose()
+    assert seen == ["a1.firing"] * 3
+
+
+def test_a_claim_is_a_lease(migrated_db: Database) -> None:
+    db = migrated_db
+    with db.write() as uow:
+        OutboxRepository(uow.session).add(entries_for([event("a"), event("b")], ["wh"], db.clock()))
+    with db.write() as uow:
+        claimed = OutboxRepository(uow.session).claim_due(now=db.clock(), limit=1, lease_s=120.0)
+        assert [e.event.id for e in claimed] == ["a.firing"]
+        assert claimed[0].event == event("a")  # the event round-trips through the payload column
+    with db.write() as uow:
+        repo = OutboxRepository(uow.session)
+        assert [e.event.id for e in repo.claim_due(now=db.clock(), limit=10, lease_s=120.0)] == [
+            "b.firing"
+        ]
+        assert repo.claim_due(now=db.clock() + 119.0, limit=10, lease_s=120.0) == []
+        assert [
+            e.event.id for e in repo.claim_due(now=db.clock() + 121.0, limit=10, lease_s=120.0)
+        ] == ["a.firing", "b.firing"]
+
+
+def test_410_disables_the_sink_until_re_enabled(migrated_db: Database) -> None:
+    db = migrated_db
+    clock = db.clock
+    with db.write() as uow:
+        OutboxRepository(uow.session).add(entries_for([event("a"), event("b")], ["wh"], clock()))
+    seen: list[str] = []
+    worker = DeliveryWorker(
+        unit_of_work=outbox_units(db), sinks={"wh": sink("wh", [410], seen, clock)}, clock=clock
+    )
+    report = worker.run_once()
+    assert report.disabled_sinks == ["wh"] and seen == ["a.firing"]
+    with db.read() as uow:
+        repo = OutboxRepository(uow.session)
+        assert "410" in repo.disabled_sinks()["wh"]
+        assert repo.pending_count() == 1  # b is held, not dropped
+    clock.advance(60.0)
+    assert worker.run_once().delivered == []
+    with db.write() as uow:
+        assert OutboxRepository(uow.session).enable_sink("wh", now=clock()) == 1
+    assert len(worker.run_once().delivered) == 1 and seen == ["a.firing", "b.firing"]
+
+
+def test_two_daemons_on_postgresql_never_claim_the_same_entry(migrated_db: Database) -> None:
+    db = migrated_db
+    if db.dialect != "postgresql":
+        pytest.skip("SQLite serialises writers with its lock; skip-locked claims are PostgreSQL's")
+    with db.write() as uow:
+        OutboxRepository(uow.session).add(
+            entries_for([event(f"e{i}") for i in range(4)], ["wh"], db.clock())
+        )
+    with db.write() as first:
+        mine = OutboxRepository(first.session).claim_due(now=db.clock(), limit=2, lease_s=60.0)
+        # the first claim's transaction is still open (its rows locked) while another daemon claims
+        with db.write() as second:
+            theirs = OutboxRepository(second.session).claim_due(
+                now=db.clock(), limit=10, lease_s=60.0
+            )
+    assert len(mine) == 2 and len(theirs) == 2
+    assert {e.id for e in mine}.isdisjoint({e.id for e in theirs})

@@ -45,6 +45,7 @@ class AlertState(StrEnum):
 #: Which alert a flagged metric raises (API.md's metric kinds). ``ee_projection_px`` is the
 #: fixed camera's view of the robot's ee tag: when it disagrees the kinematic chain (FK, hand-eye
 #: or the ee tag's mount) is off, so it raises the kinematic alert on that camera.
+#: ``temporal_skew_ms`` (cameras against each other, from an LED) is a temporal offset too.
 METRIC_ALERT_KIND: Mapping[str, AlertKind] = {
     "fixed_tag_drift_mm": AlertKind.FIXED_TAG_DRIFT,
     "camera_shift_mm": AlertKind.FIXED_TAG_DRIFT,
@@ -53,6 +54,7 @@ METRIC_ALERT_KIND: Mapping[str, AlertKind] = {
     "wrist_discrepancy_window_mm": AlertKind.WRIST_KINEMATIC_DRIFT,
     "ee_projection_px": AlertKind.WRIST_KINEMATIC_DRIFT,
     "temporal_offset_ms": AlertKind.TEMPORAL_OFFSET,
+    "temporal_skew_ms": AlertKind.TEMPORAL_OFFSET,
 }
 
 #: Alerts that measure the calibration itself; activating a new version resolves them.

@@ -280,3 +280,20 @@ def test_bad_rule_config_is_refused() -> None:
         RuleConfig(clear_after_episodes=0)
     with pytest.raises(ValueError, match="critical_ratio"):
         RuleConfig(critical_ratio=1.0)
+
+
+def test_every_monitored_metric_kind_maps_to_an_alert_and_monitoring_metrics_fit() -> None:
+    from service.alerts.rules import METRIC_ALERT_KIND
+    from service.monitoring.types import UNITS, make_metric
+
+    assert set(UNITS) <= set(METRIC_ALERT_KIND)
+    metrics = [
+        make_metric("fixed_tag_drift_mm", "overhead", 2.4, 2.0, n_samples=30),
+        make_metric(
+            "temporal_offset_ms", "wrist", None, 5.0, n_samples=0, detail={"reason": "unobservable"}
+        ),
+    ]
+    d = evaluate_episode(
+        rig_id=RIG, episode_id="ep-0", metrics=metrics, firing=[], now=0.0, config=RuleConfig()
+    )
+    assert [(a.camera_id, a.kind) for a in d.fired] == [("overhead", AlertKind.FIXED_TAG_DRIFT)]

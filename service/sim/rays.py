@@ -1,0 +1,164 @@
+"""Every pixel's viewing ray, computed once per camera model through its distortion.
+
+A ray is stored as undistorted normalised coordinates (x/z, y/z): the ray through pixel centre
+(u, v) is (x, y, 1) in the camera frame. The inversion is ``CameraModel.normalize`` (OpenCV's
+iterative undistortion), checked by projecting every ray back: pixels whose round trip misses
+by more than ``MAX_ROUNDTRIP_PX`` (strong distortion at the image corners, fisheye rays beyond
+90 degrees) are marked invalid and render as background.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from service.vision.camera import CameraModel
+
+Array = NDArray[np.float64]
+#: Largest accepted |project(normalize(px)) - px| for a pixel's ray.
+MAX_ROUNDTRIP_PX = 1e-3
+_CACHE_SIZE = 12
+
+
+@dataclass(frozen=True, slots=True, kw_only=True, eq=False)
+class RayMap:
+    """Rays of one camera at ``supersample`` x its resolution.
+
+    xy: (H * s, W * s, 2) float32 normalised coordinates of each sample's centre; sample (i, j)
+    sits at native pixel ((j + 0.5) / s - 0.5, (i + 0.5) / s - 0.5).
+    valid: (H * s, W * s) bool, or None when every ray inverted within ``MAX_ROUNDTRIP_PX``.
+    max_roundtrip_px: the worst round-trip error over the valid rays.
+    """
+
+    xy: NDArray[np.float32]
+    valid: NDArray[np.bool_] | None
+    max_roundtrip_px: float
+    supersample: int
+
+
+def _key(model: CameraModel, supersample: int, with_K: bool) -> tuple[object, ...]:
+    k: tuple[object, ...] = (
+        model.model,
+        model.width,
+        model.height,
+        model.dist.tobytes(),
+        supersample,
+    )
+    return (*k, model.K.tobytes()) if with_K else k
+
+
+_cache: OrderedDict[tuple[object, ...], tuple[CameraModel, RayMap]] = OrderedDict()
+
+
+def _sample_grid(model: CameraModel, s: int) -> tuple[Array, Array]:
+    u = (np.arange(model.width * s) + 0.5) / s - 0.5
+    v = (np.arange(model.height * s) + 0.5) / s - 0.5
+    return np.meshgrid(u, v)  # each (H*s, W*s)
+
+
+def _newton_step(model: CameraModel, xy: Array, px: Array) -> tuple[Array, Array]:
+    """One Newton step of project(x, y, 1) = px; returns the new rays and their errors."""
+    h = 1e-6
+    one = np.ones((len(xy), 1))
+    f0 = model.project(np.column_stack([xy, one]))
+    fx = model.project(np.column_stack([xy + np.array([h, 0.0]), one]))
+    fy = model.project(np.column_stack([xy + np.array([0.0, h]), one]))
+    J = np.stack([(fx - f0) / h, (fy - f0) / h], axis=2)  # (N, 2, 2): d px / d (x, y)
+    r = px - f0
+    det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        dx = (J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det
+        dy = (-J[:, 1, 0] * r[:, 0] + J[:, 0, 0] * r[:, 1]) / det
+    new = xy + np.column_stack([dx, dy])
+    err = np.linalg.norm(model.project(np.column_stack([new, one])) - px, axis=1)
+    old = np.linalg.norm(r, axis=1)
+    keep = ~(err < old)  # a step that does not help leaves the ray as it was
+    new[keep] = xy[keep]
+    err[keep] = old[keep]
+    return new, err
+
+
+def _compute(model: CameraModel, s: int) -> RayMap:
+    uu, vv = _sample_grid(model, s)
+    px = np.column_stack([uu.ravel(), vv.ravel()])
+    xy = model.normalize(px)  # (N, 2)
+    ok = np.all(np.isfinite(xy), axis=1)
+    back = np.full_like(px, np.nan)
+    pts = np.column_stack([xy, np.ones(len(xy))])
+    back[ok] = model.project(pts[ok])
+    err = np.linalg.norm(back - px, axis=1)
+    # OpenCV's fixed-point undistortion converges slowly where distortion is strong: polish
+    # those rays with Newton steps on project(x, y) = px (numerical 2x2 Jacobian).
+    for _ in range(8):
+        bad = np.flatnonzero(ok & ~(err <= 1e-6))
+        if bad.size == 0:
+            break
+        xy[bad], err[bad] = _newton_step(model, xy[bad], px[bad])
+    ok &= np.isfinite(err)
+    good = ok & (err <= MAX_ROUNDTRIP_PX)
+    if model.model == "fisheye":
+        # Beyond about 90 degrees (x, y, 1) cannot represent the ray.
+        good &= np.hypot(xy[:, 0], xy[:, 1]) < 50.0
+    xy[~good] = 0.0
+    shape = (model.height * s, model.width * s)
+    return RayMap(
+        xy=np.ascontiguousarray(xy.reshape(*shape, 2).astype(np.float32)),
+        valid=None if bool(np.all(good)) else good.reshape(shape),
+        max_roundtrip_px=float(err[good].max()) if np.any(good) else float("inf"),
+        supersample=s,
+    )
+
+
+def _rescaled(base_model: CameraModel, base: RayMap, model: CameraModel) -> RayMap:
+    """The same lens with another K (a focal drift): resample the base map at the pixels where
+    the new K puts each distorted normalised coordinate. The field is smooth, so bilinear
+    interpolation of it is accurate to far below a micro-radian."""
+    s = base.supersample
+    uu, vv = _sample_grid(model, s)
+    Kb, Kn = base_model.K, model.K
+    xd = (uu - Kn[0, 2] - Kn[0, 1] * (vv - Kn[1, 2]) / Kn[1, 1]) / Kn[0, 0]
+    yd = (vv - Kn[1, 2]) / Kn[1, 1]
+    ub = Kb[0, 0] * xd + Kb[0, 1] * yd + Kb[0, 2]
+    vb = Kb[1, 1] * yd + Kb[1, 2]
+    # back to sample indices of the base map
+    mx = ((ub + 0.5) * s - 0.5).astype(np.float32)
+    my = ((vb + 0.5) * s - 0.5).astype(np.float32)
+    xy = cv2.remap(base.xy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    h, w = base.xy.shape[:2]
+    inside = (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
+    valid = inside
+    if base.valid is not None:
+        v8 = cv2.remap(base.valid.astype(np.uint8), mx, my, cv2.INTER_NEAREST)
+        valid = valid & (v8 > 0)
+    return RayMap(
+        xy=np.ascontiguousarray(xy),
+        valid=None if bool(np.all(valid)) else valid,
+        max_roundtrip_px=base.max_roundtrip_px,
+        supersample=s,
+    )
+
+
+def ray_map(model: CameraModel, supersample: int = 1) -> RayMap:
+    """The (cached) rays of ``model`` at ``supersample`` samples per pixel per axis.
+
+    The first call per lens costs one full undistortion (about a second at 1280x720); a later
+    call with only K changed (a focal drift) resamples the cached map instead.
+    """
+    if supersample < 1:
+        raise ValueError("supersample must be >= 1")
+    key = _key(model, supersample, with_K=True)
+    hit = _cache.get(key)
+    if hit is not None:
+        _cache.move_to_end(key)
+        return hit[1]
+    lens = _key(model, supersample, with_K=False)
+    base = next((v for k, v in _cache.items() if k[:-1] == lens and v[0].K[1, 0] == 0.0), None)
+    rays = _rescaled(base[0], base[1], model) if base is not None else _compute(model, supersample)
+    _cache[key] = (model, rays)
+    while len(_cache) > _CACHE_SIZE:
+        _cache.popitem(last=False)
+    return rays

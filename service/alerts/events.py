@@ -17,6 +17,10 @@ from urllib.parse import quote
 from service.alerts.rules import Alert, AlertKind, Decision, Severity
 
 
+#: what the outbox keeps of a ``webhook-id`` (an alert id of up to 55 characters fits)
+MAX_EVENT_ID_CHARS = 64
+
+
 class EventType(StrEnum):
     FIRING = "calwatch.alert.firing"
     RESOLVED = "calwatch.alert.resolved"
@@ -41,6 +45,8 @@ class AlertEvent:
     alert: Alert
 
     def __post_init__(self) -> None:
+        if not 1 <= len(self.id) <= MAX_EVENT_ID_CHARS:
+            raise ValueError(f"event id {self.id!r} must have 1 to {MAX_EVENT_ID_CHARS} characters")
         if not math.isfinite(self.occurred_at):
             raise ValueError("occurred_at must be finite")
         if self.type is EventType.RESOLVED and self.alert.resolved_at is None:

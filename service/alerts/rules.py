@@ -142,6 +142,14 @@ class Alert:
     resolved_at: float | None = None
     clean_episodes: int = 0
 
+    def __post_init__(self) -> None:
+        if not self.id or not self.rig_id:
+            raise ValueError("an alert needs an id and a rig_id")
+        if not math.isfinite(self.started_at):
+            raise ValueError(f"alert {self.id}: started_at must be finite")
+        if self.resolved_at is not None and not self.resolved_at >= self.started_at:
+            raise ValueError(f"alert {self.id}: resolved_at precedes started_at")
+
     @property
     def state(self) -> AlertState:
         return AlertState.FIRING if self.resolved_at is None else AlertState.RESOLVED

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import dataclasses
 import json
 import logging
 import random
@@ -414,8 +415,9 @@ def test_alertmanager_resend_sends_firing_and_recently_resolved() -> None:
         clock=clock,
     )
     fire = event("f").alert
-    old = event("old", resolved_at=clock() - 600).alert
-    recent = event("new", resolved_at=clock() - 60).alert
+    start = clock() - 900
+    old = dataclasses.replace(event("old").alert, started_at=start, resolved_at=clock() - 600)
+    recent = dataclasses.replace(event("new").alert, started_at=start, resolved_at=clock() - 60)
 
     class Reader:
         def firing_alerts(self) -> list[Alert]:

@@ -167,3 +167,58 @@ def test_two_daemons_on_postgresql_never_claim_the_same_entry(migrated_db: Datab
             )
     assert len(mine) == 2 and len(theirs) == 2
     assert {e.id for e in mine}.isdisjoint({e.id for e in theirs})
+
+
+CHILD = """
+import base64, os, signal, sys
+import httpx
+from service.alerts.delivery import DeliveryWorker
+from service.alerts.events import Links
+from service.alerts.signing import WebhookSecret
+from service.alerts.sinks import WebhookSink
+from service.storage import Database
+from service.storage.outbox import outbox_units
+
+url, t = sys.argv[1], float(sys.argv[2])
+db = Database(url, clock=lambda: t)
+
+def handler(request):
+    # the request is on the wire: the process dies before any answer is recorded
+    os.kill(os.getpid(), signal.SIGKILL)
+
+sink = WebhookSink(name="wh", url="http://rx/hook", secret=WebhookSecret.parse(sys.argv[3]),
+                   links=Links(base_url="http://cw"), client=httpx.Client(transport=httpx.MockTransport(handler)),
+                   clock=lambda: t)
+DeliveryWorker(unit_of_work=outbox_units(db), sinks={"wh": sink}, clock=lambda: t, lease_s=120.0,
+               time_budget_s=10.0).run_once()
+"""
+
+
+def test_kill_9_during_delivery_then_a_restart_delivers(migrated_db: Database) -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    db = migrated_db
+    clock = db.clock
+    with db.write() as uow:
+        OutboxRepository(uow.session).add(entries_for([event()], ["wh"], clock()))
+    root = Path(__file__).resolve().parents[2]
+    child = subprocess.run(
+        [sys.executable, "-c", CHILD, db.url, str(clock()), SECRET],
+        cwd=root,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert child.returncode == -9, child.stderr
+    with db.read() as uow:
+        row = uow.session.query(OutboxEvent).one()
+        assert row.delivered_at is None and row.attempts == 0  # claimed, never answered
+    seen: list[str] = []
+    worker = DeliveryWorker(
+        unit_of_work=outbox_units(db), sinks={"wh": sink("wh", [], seen, clock)}, clock=clock
+    )
+    assert worker.run_once().delivered == []  # the dead process's lease still holds
+    clock.advance(120.0)
+    assert len(worker.run_once().delivered) == 1 and seen == ["a1.firing"]

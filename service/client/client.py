@@ -117,12 +117,19 @@ class CalwatchClient:
                 if attempt == self.queue_full_retries:
                     raise
                 self._sleep(e.retry_after_s)
-        return FrameAck(frame_id=str(body["frame_id"]), status=str(body["status"]))
+        call = f"POST {path}"
+        return FrameAck(
+            frame_id=str(_field(body, "frame_id", call)), status=str(_field(body, "status", call))
+        )
 
     def post_robot_states(
         self, rig: str, states: Iterable[TimedPose], episode_id: str | None = None
     ) -> int:
-        """Send robot FK poses (batched by 10,000); returns how many the daemon accepted."""
+        """Send robot FK poses (batched by 10,000); returns how many the daemon accepted.
+
+        A state with a ``links`` mapping (link name -> (4, 4) pose, e.g. a humanoid's head)
+        sends it beside ``T_base_ee``.
+        """
         batch: list[dict[str, Any]] = []
         accepted = 0
         for s in states:
@@ -131,6 +138,12 @@ class CalwatchClient:
                 "timestamp": float(s.timestamp_s),
                 "T_base_ee": {"matrix": np.asarray(s.T_base_ee, dtype=np.float64).tolist()},
             }
+            links = getattr(s, "links", None)
+            if links:
+                item["links"] = {
+                    name: {"matrix": np.asarray(T, dtype=np.float64).tolist()}
+                    for name, T in links.items()
+                }
             if episode_id is not None:
                 item["episode_id"] = episode_id
             batch.append(item)
@@ -195,6 +208,18 @@ class CalwatchClient:
         """Whether recording may start now: ``{"ok", "reasons"}``."""
         return self._json("GET", f"/rigs/{_seg(rig)}/gate")
 
+    # -- admin --------------------------------------------------------------------------------
+
+    def start_recalibration(self, rig: str, reason: str) -> str:
+        """Start an automated recalibration run; returns its run id (Conflict while one runs)."""
+        path = f"/rigs/{_seg(rig)}/recalibrations"
+        body = self._json("POST", path, json={"reason": reason})
+        return str(_field(body, "run_id", f"POST {path}"))
+
+    def get_recalibration(self, rig: str, run_id: str) -> dict[str, Any]:
+        """A recalibration run: state, progress, result version, validation, error."""
+        return self._json("GET", f"/rigs/{_seg(rig)}/recalibrations/{_seg(str(run_id))}")
+
     # -- lifetime -----------------------------------------------------------------------------
 
     def close(self) -> None:
@@ -251,6 +276,12 @@ def _body(response: httpx.Response, call: str) -> dict[str, Any]:
     if not isinstance(body, dict):
         raise UnexpectedResponse(f"{call} answered {type(body).__name__}, not an object")
     return body
+
+
+def _field(body: dict[str, Any], key: str, call: str) -> Any:
+    if key not in body:
+        raise UnexpectedResponse(f"{call} answered without {key!r} (keys: {sorted(body)})")
+    return body[key]
 
 
 def _seg(value: str) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import re
 from collections.abc import Callable
+from dataclasses import dataclass
 from email.message import Message
 from email.parser import BytesParser
 from email.policy import HTTP
@@ -219,3 +220,46 @@ def test_an_unreachable_daemon_is_unavailable() -> None:
         Unavailable, match=r"cannot reach Calwatch at http://calwatch\.test:8000/v1"
     ):
         MockDaemon(refuse).client().get_status()
+
+
+def test_link_poses_are_sent_beside_the_end_effector() -> None:
+    @dataclass(frozen=True)
+    class HeadState:
+        timestamp_s: float
+        T_base_ee: np.ndarray
+        links: dict[str, np.ndarray]
+
+    daemon = MockDaemon(lambda r: httpx.Response(202, json={"accepted": 1}))
+    assert (
+        daemon.client().post_robot_states(
+            "head-1", [HeadState(5.0, DEFAULT_HOME_T_BASE_EE, {"head": np.eye(4)})]
+        )
+        == 1
+    )
+    sent = json.loads(daemon.requests[0].content)["states"][0]
+    assert sent["links"] == {"head": {"matrix": np.eye(4).tolist()}}
+    assert "episode_id" not in sent
+
+
+def test_recalibration_start_and_poll() -> None:
+    def handler(request: httpx.Request) -> httpx.Response:
+        if request.method == "POST":
+            assert json.loads(request.content) == {"reason": "bumped overhead"}
+            return httpx.Response(202, json={"run_id": 12})
+        return httpx.Response(200, json={"run_id": 12, "state": "moving",
+                                         "progress": {"poses_done": 3, "poses_total": 20}})  # fmt: skip
+
+    daemon = MockDaemon(handler)
+    cw = daemon.client()
+    run_id = cw.start_recalibration("arm-1", "bumped overhead")
+    assert run_id == "12"
+    assert cw.get_recalibration("arm-1", run_id)["state"] == "moving"
+    assert [r.url.path for r in daemon.requests] == [
+        "/v1/rigs/arm-1/recalibrations", "/v1/rigs/arm-1/recalibrations/12",
+    ]  # fmt: skip
+
+
+def test_an_answer_missing_its_fields_is_unexpected() -> None:
+    daemon = MockDaemon(lambda r: httpx.Response(202, json={"status": "queued"}))
+    with pytest.raises(UnexpectedResponse, match="without 'frame_id'"):
+        daemon.client().post_frame("arm-1", "wrist", 1.0, png())

@@ -334,10 +334,13 @@ def detect_tags(
     """Detect tags and estimate their poses, sorted by id.
 
     ``size_m``: one edge length for every tag, or a per-id mapping (ids missing from it are
-    ignored). ``ids``: accept only these ids (default: every id, or the mapping's keys).
+    ignored). ``ids``: accept only these ids (default: the mapping's keys, else the ids of
+    ``expected_px``, else every id).
     ``expected_px``: per tag id, its expected (4, 2) corners (from a reference pose projected
     through the camera); those tags are searched in padded crops first, and the whole frame is
-    searched only if one of them is missing. Without it the whole frame is searched. A tag id
+    searched only if one of them is missing there, or if ``ids`` (or the size mapping) names a
+    tag with no expected place (give the ee tag's place from FK to keep the fast path). Without
+    ``expected_px`` the whole frame is searched. A tag id
     seen more than once keeps the detection nearest its expected place, else the one with the
     highest decision margin.
     """
@@ -369,7 +372,10 @@ def detect_tags(
         if best is not None:
             found[tag_id] = (best, True)
 
-    if not expected or any(k not in found for k in expected):
+    if allowed is None and expected:
+        allowed = set(expected)
+    unplaced = allowed is not None and bool(allowed - set(expected))
+    if not expected or unplaced or any(k not in found for k in expected):
         by_id: dict[int, list[TagCorners]] = {}
         for t in detect_corners(gray, cfg):
             if wanted(t) and t.tag_id not in found:

@@ -16,7 +16,6 @@ from urllib.parse import quote
 
 from service.alerts.rules import Alert, AlertKind, Decision, Severity
 
-
 #: what the outbox keeps of a ``webhook-id`` (an alert id of up to 55 characters fits)
 MAX_EVENT_ID_CHARS = 64
 

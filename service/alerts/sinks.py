@@ -379,9 +379,11 @@ def sinks_from_config(
 ) -> dict[str, Sink]:
     """The ``alerts:`` list of the rig config to sinks keyed by name.
 
-    Each entry: ``kind`` (webhook | alertmanager | slack | log), ``url`` (not for log),
-    ``secret`` (webhook: ``whsec_...``), optional ``name`` (defaults to the kind, then
-    ``kind-2``, ...) and, for alertmanager, ``resend_interval_s``.
+    Each entry is a mapping (``AlertSinkConfig.model_dump()`` fits): ``kind`` (webhook |
+    alertmanager | slack | log), ``url`` (not for log), ``secret`` (webhook: ``whsec_...``),
+    optional ``name`` (defaults to the kind, as ``AlertSinkConfig.sink_name``; two sinks may not
+    share a name, since outbox entries name their sink) and, for alertmanager,
+    ``resend_interval_s``.
     """
     sinks: dict[str, Sink] = {}
     for i, entry in enumerate(entries):
@@ -389,14 +391,10 @@ def sinks_from_config(
         kind = entry.get("kind")
         if kind not in SINK_KINDS:
             raise InvalidConfig(f"{where}.kind", kind, f"must be one of {', '.join(SINK_KINDS)}")
-        name = entry.get("name") or str(kind)
-        if not entry.get("name"):
-            n = 2
-            while name in sinks:
-                name, n = f"{kind}-{n}", n + 1
+        name = str(entry.get("name") or kind)
         if name in sinks:
             raise InvalidConfig(
-                f"{where}.name", name, "two sinks have this name; names must differ"
+                f"{where}.name", name, "another sink has this name; give each sink its own name"
             )
         url = entry.get("url")
         if kind != "log" and not (isinstance(url, str) and url.startswith(("http://", "https://"))):

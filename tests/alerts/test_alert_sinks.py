@@ -328,7 +328,7 @@ def test_sinks_from_config() -> None:
         [
             {"kind": "log"},
             {"kind": "webhook", "url": "https://rx/h", "secret": SECRET},
-            {"kind": "webhook", "url": "https://rx/h2", "secret": SECRET},
+            {"kind": "webhook", "name": "webhook-2", "url": "https://rx/h2", "secret": SECRET},
             {"kind": "alertmanager", "url": "http://am:9093"},
             {"kind": "slack", "url": "https://hooks/x"},
         ],
@@ -343,6 +343,7 @@ def test_sinks_from_config() -> None:
     ("entry", "key"),
     [
         ({"kind": "email"}, "alerts[0].kind"),
+        ({"kind": "log", "name": "first"}, "alerts[0].name"),
         ({"kind": "slack"}, "alerts[0].url"),
         ({"kind": "webhook", "url": "https://x"}, "alerts[0].secret"),
         ({"kind": "webhook", "url": "https://x", "secret": "nope"}, "alerts[0].secret"),
@@ -355,6 +356,25 @@ def test_sinks_from_config() -> None:
 def test_bad_sink_config_names_the_key(entry: dict[str, Any], key: str) -> None:
     with pytest.raises(InvalidConfig) as e:
         sinks_from_config(
-            [entry], links=LINKS, client=client(lambda r: httpx.Response(200)), clock=FakeClock()
+            [{"kind": "log", "name": "first"}, entry],
+            links=LINKS,
+            client=client(lambda r: httpx.Response(200)),
+            clock=FakeClock(),
         )
-    assert e.value.key == key
+    assert e.value.key == key.replace("alerts[0]", "alerts[1]")
+
+
+def test_sinks_from_the_config_model() -> None:
+    from service.config import AlertSinkConfig
+
+    entries = [
+        AlertSinkConfig(kind="webhook", url="https://rx/h", secret=SECRET),
+        AlertSinkConfig(kind="log"),
+    ]
+    sinks = sinks_from_config(
+        [e.model_dump() for e in entries],
+        links=LINKS,
+        client=client(lambda r: httpx.Response(200)),
+        clock=FakeClock(),
+    )
+    assert list(sinks) == [e.sink_name for e in entries]

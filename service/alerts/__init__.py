@@ -34,6 +34,7 @@ from service.alerts.rules import (
 from service.alerts.schedule import RetrySchedule
 from service.alerts.signing import WebhookSecret, signed_headers
 from service.alerts.sinks import (
+    DEFAULT_TIMEOUT,
     AlertmanagerSink,
     LogSink,
     Outcome,
@@ -41,11 +42,13 @@ from service.alerts.sinks import (
     Sink,
     SlackSink,
     WebhookSink,
+    make_client,
     sinks_from_config,
     slack_body,
 )
 
 __all__ = [
+    "DEFAULT_TIMEOUT",
     "METRIC_ALERT_KIND",
     "Alert",
     "AlertEvent",
@@ -75,6 +78,7 @@ __all__ = [
     "evaluate_episode",
     "events_of",
     "install",
+    "make_client",
     "on_calibration_coverage",
     "on_camera_health",
     "on_recalibration_finished",

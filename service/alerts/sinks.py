@@ -34,6 +34,13 @@ USER_AGENT = "calwatch-alerts/1"
 log = logging.getLogger("calwatch.alerts")
 
 
+def make_client(transport: httpx.BaseTransport | None = None) -> httpx.Client:
+    """The client sinks share: bounded timeouts, no redirects followed, no proxies from env."""
+    return httpx.Client(
+        timeout=DEFAULT_TIMEOUT, transport=transport, follow_redirects=False, trust_env=False
+    )
+
+
 class OutcomeKind(StrEnum):
     DELIVERED = "delivered"
     RETRY = "retry"

@@ -378,3 +378,12 @@ def test_sinks_from_the_config_model() -> None:
         clock=FakeClock(),
     )
     assert list(sinks) == [e.sink_name for e in entries]
+
+
+def test_the_shared_client_has_bounded_timeouts() -> None:
+    from service.alerts.sinks import make_client
+
+    c = make_client(httpx.MockTransport(lambda r: httpx.Response(200)))
+    t = c.timeout
+    assert all(v is not None and 0 < v <= 10.0 for v in (t.connect, t.read, t.write, t.pool))
+    assert c.follow_redirects is False

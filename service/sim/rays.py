@@ -38,6 +38,7 @@ class RayMap:
     valid: NDArray[np.bool_] | None
     max_roundtrip_px: float
     supersample: int
+    xy_bounds: tuple[float, float, float, float]  # (x_min, y_min, x_max, y_max) over all rays
 
 
 def _key(model: CameraModel, supersample: int, with_K: bool) -> tuple[object, ...]:
@@ -105,7 +106,9 @@ def _compute(model: CameraModel, s: int) -> RayMap:
         good &= np.hypot(xy[:, 0], xy[:, 1]) < 50.0
     xy[~good] = 0.0
     shape = (model.height * s, model.width * s)
+    lo, hi = xy.min(axis=0), xy.max(axis=0)
     return RayMap(
+        xy_bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
         xy=np.ascontiguousarray(xy.reshape(*shape, 2).astype(np.float32)),
         valid=None if bool(np.all(good)) else good.reshape(shape),
         max_roundtrip_px=float(err[good].max()) if np.any(good) else float("inf"),
@@ -134,7 +137,9 @@ def _rescaled(base_model: CameraModel, base: RayMap, model: CameraModel) -> RayM
     if base.valid is not None:
         v8 = cv2.remap(base.valid.astype(np.uint8), mx, my, cv2.INTER_NEAREST)
         valid = valid & (v8 > 0)
+    lo, hi = xy.reshape(-1, 2).min(axis=0), xy.reshape(-1, 2).max(axis=0)
     return RayMap(
+        xy_bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
         xy=np.ascontiguousarray(xy),
         valid=None if bool(np.all(valid)) else valid,
         max_roundtrip_px=base.max_roundtrip_px,

@@ -17,6 +17,7 @@ byte for byte.
 from __future__ import annotations
 
 import zlib
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -34,7 +35,9 @@ Array = NDArray[np.float64]
 Image8 = NDArray[np.uint8]
 
 _OUTSIDE = np.float32(-1e6)  # a texel coordinate that no texture contains
-_FOOTPRINT_GRID = 12
+_FOOTPRINT_GRID = 10
+#: (2, G*G) unit-square grid where a target's texel footprint is sampled
+_GRID_01 = np.stack([a.ravel() for a in np.meshgrid(*[np.linspace(0.0, 1.0, _FOOTPRINT_GRID)] * 2)])
 _MAX_BLUR_SAMPLES = 24
 #: Per-channel gains (B, G, R) for colour output: a slightly warm white balance.
 _COLOUR_GAINS = np.array([0.93, 1.0, 1.04], np.float32)
@@ -93,10 +96,9 @@ def _choose_level(
     x0, y0, x1, y1 = roi_s
     if x1 - x0 < 2 or y1 - y0 < 2:
         return 0
-    ix = np.linspace(x0, x1 - 2, _FOOTPRINT_GRID).astype(int)
-    iy = np.linspace(y0, y1 - 2, _FOOTPRINT_GRID).astype(int)
-    gx, gy = np.meshgrid(ix, iy)
-    gx, gy = gx.ravel(), gy.ravel()
+    g = _GRID_01
+    gx = (x0 + g[0] * (x1 - 2 - x0)).astype(np.intp)
+    gy = (y0 + g[1] * (y1 - 2 - y0)).astype(np.intp)
     uv = _apply_H(H0, rays.xy[gy, gx])
     du = _apply_H(H0, rays.xy[gy, gx + 1]) - uv
     dv = _apply_H(H0, rays.xy[gy + 1, gx]) - uv
@@ -114,9 +116,14 @@ def _choose_level(
     return int(min(len(tex.levels) - 1, np.ceil(np.log2(f_max))))
 
 
+@lru_cache(maxsize=128)
+def _outline(tex: Texture) -> Array:
+    return tex.outline_m(8)
+
+
 def _roi(model: CameraModel, sheet: _Sheet) -> tuple[tuple[int, int, int, int] | None, bool]:
     """Native-pixel box (x0, y0, x1, y1) that holds the sheet, and whether it crosses z = 0."""
-    q = sheet.texture.outline_m()
+    q = _outline(sheet.texture)
     p = q @ sheet.T_cam_sheet[:3, :3].T + sheet.T_cam_sheet[:3, 3]
     if np.any(p[:, 2] <= 1e-6):
         if np.all(p[:, 2] <= 1e-6):
@@ -140,6 +147,34 @@ def _overlaps(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> boo
     return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
 
 
+_background_cache: OrderedDict[tuple[object, ...], Image8] = OrderedDict()
+
+
+def _background(scene: Scene, camera_id: str, model: CameraModel, T_base_cam: Array) -> Image8:
+    """(H, W) uint8 backdrop plus table as this camera sees them (cached: a fixed camera sees
+    the same background every frame). The caller must copy it before drawing on it."""
+    key = (
+        _camera_seed(scene, camera_id),
+        scene.table_z_m,
+        model.model,
+        model.width,
+        model.height,
+        model.K.tobytes(),
+        model.dist.tobytes(),
+        T_base_cam.tobytes(),
+    )
+    hit = _background_cache.get(key)
+    if hit is not None:
+        _background_cache.move_to_end(key)
+        return hit
+    canvas = backdrop(_camera_seed(scene, camera_id), model.width, model.height).copy()
+    _draw_table(canvas, scene, model, T_base_cam)
+    _background_cache[key] = canvas
+    while len(_background_cache) > 8:
+        _background_cache.popitem(last=False)
+    return canvas
+
+
 def _draw_table(canvas: Image8, scene: Scene, model: CameraModel, T_base_cam: Array) -> None:
     if scene.table_z_m is None:
         return
@@ -154,14 +189,21 @@ def _draw_table(canvas: Image8, scene: Scene, model: CameraModel, T_base_cam: Ar
     H0 = tex.A_tex_m @ Ginv
     level = _choose_level(tex, H0, rays, (0, 0, model.width, model.height), 0.5)
     coords = cv2.perspectiveTransform(rays.xy, _level_matrix(level) @ H0)
+    img = cv2.remap(
+        tex.levels[level], coords, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101
+    )
+    # 1 / depth is affine in the ray, so its extremes over the image lie at the corners of the
+    # rays' bounding box: when all four are positive, no pixel looks above the horizon.
+    x0, y0, x1, y1 = rays.xy_bounds
+    corners = np.array([[x0, y0, 1.0], [x1, y0, 1.0], [x0, y1, 1.0], [x1, y1, 1.0]]) @ Ginv[2]
+    if np.all(corners > 0) and rays.valid is None:
+        canvas[...] = img
+        return
     invd = rays.xy[..., 0] * np.float32(Ginv[2, 0]) + rays.xy[..., 1] * np.float32(Ginv[2, 1])
     invd += np.float32(Ginv[2, 2])
     hit = invd > 0
     if rays.valid is not None:
         hit &= rays.valid
-    img = cv2.remap(
-        tex.levels[level], coords, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101
-    )
     np.copyto(canvas, img, where=hit)
 
 
@@ -241,21 +283,21 @@ def render_radiance(scene: Scene, camera_id: str, T_base_ee: ArrayLike, t_s: flo
     T_be = np.asarray(T_base_ee, dtype=np.float64).reshape(4, 4)
     model = scene.camera_model(camera_id, t_s)
     T_base_cam = scene.T_base_camera(camera_id, T_be, t_s)
-    canvas = backdrop(_camera_seed(scene, camera_id), model.width, model.height).copy()
-    _draw_table(canvas, scene, model, T_base_cam)
+    canvas = _background(scene, camera_id, model, T_base_cam).copy()
     _draw_sheets(canvas, _sheets(scene, T_base_cam, T_be, t_s), model, scene.imaging.supersample)
     return canvas
 
 
 @lru_cache(maxsize=16)
-def _vignette(
-    width: int, height: int, cx: float, cy: float, strength: float
+def _gain(
+    width: int, height: int, cx: float, cy: float, vignetting: float, span_dn: float
 ) -> NDArray[np.float32]:
-    """(H, W) gain 1 at the principal point falling to 1 - strength at the farthest corner."""
+    """(H, W) radiance -> DN above black: ``span_dn`` at the principal point, falling
+    quadratically in radius to (1 - vignetting) x ``span_dn`` at the farthest corner."""
     u = np.arange(width, dtype=np.float32) - np.float32(cx)
     v = np.arange(height, dtype=np.float32) - np.float32(cy)
     r2 = u[None, :] ** 2 + v[:, None] ** 2
-    return np.asarray(1.0 - strength * r2 / r2.max(), dtype=np.float32)
+    return np.asarray(span_dn * (1.0 - vignetting * r2 / r2.max()), dtype=np.float32)
 
 
 def _blur_samples(scene: Scene, camera_id: str, T0: Array, T1: Array, t_s: float) -> int:
@@ -309,17 +351,28 @@ def render_frame(
     model = scene.camera_model(camera_id, t_s)
     if im.blur_sigma_px > 0:
         rad = np.asarray(cv2.GaussianBlur(rad, (0, 0), im.blur_sigma_px), dtype=np.float32)
-    if im.vignetting > 0:
-        rad *= _vignette(model.width, model.height, model.cx, model.cy, im.vignetting)
-    span = np.float32(im.white_level_dn - im.black_level_dn)
+    gain = _gain(
+        model.width,
+        model.height,
+        model.cx,
+        model.cy,
+        im.vignetting,
+        im.white_level_dn - im.black_level_dn,
+    )
+    black = np.float32(im.black_level_dn)
     if im.colour:
-        dn = cv2.merge([rad * (span * g) for g in _COLOUR_GAINS]) + np.float32(im.black_level_dn)
+        dn = cv2.merge([rad * gain * g + black for g in _COLOUR_GAINS])
     else:
-        dn = rad * span + np.float32(im.black_level_dn)
+        dn = cv2.multiply(rad, gain)
+        dn += black
     if im.read_noise_dn > 0 or im.shot_noise_gain > 0:
-        sigma = cv2.sqrt(dn * np.float32(im.shot_noise_gain) + np.float32(im.read_noise_dn**2))
+        sigma = dn * np.float32(im.shot_noise_gain)
+        sigma += np.float32(im.read_noise_dn**2)
+        cv2.sqrt(sigma, dst=sigma)
         noise = np.empty_like(dn)
         cv2.setRNGSeed(int(rng.integers(0, 2**31 - 1)))
         cv2.randn(noise, np.zeros(1), np.ones(1))
-        dn += noise * sigma
-    return np.asarray(np.clip(dn + np.float32(0.5), 0, 255).astype(np.uint8))
+        cv2.multiply(noise, sigma, dst=noise)
+        dn += noise
+    # rounds to nearest and saturates to 0..255 in one pass
+    return np.asarray(cv2.add(dn, np.zeros_like(dn), dtype=cv2.CV_8U), dtype=np.uint8)

@@ -24,9 +24,16 @@ def robot_bridge(
     time_scale: float = typer.Option(
         1.0, "--time-scale", min=0.001, help="Run simulated motion this many times faster."
     ),
+    max_reach: float | None = typer.Option(
+        None,
+        "--max-reach",
+        min=0.01,
+        help="Refuse (422) poses farther than this from the base (m).",
+    ),
 ) -> None:
     """Serve API.md's robot bridge (GET /state, POST /move, POST /stop) over a simulated robot."""
     from service.cli._common import fail
+    from service.robots import ReachLimits
     from service.sim.robot_bridge import bind, make_bridge_robot, serve
 
     if not 0 <= port < 65536:
@@ -37,7 +44,10 @@ def robot_bridge(
         fail(f"cannot listen on {host}:{port} ({e.strerror or e}); choose another --port or --host")
     bound_port = sock.getsockname()[1]
     robot = make_bridge_robot(
-        fail_on_move=fail_on_move, hang_on_move=hang_on_move, time_scale=time_scale
+        fail_on_move=fail_on_move,
+        hang_on_move=hang_on_move,
+        time_scale=time_scale,
+        reach=None if max_reach is None else ReachLimits(max_reach_m=max_reach),
     )
     typer.echo(f"calwatch robot bridge on http://{host}:{bound_port} (Ctrl-C to stop)", err=True)
     serve(robot, sock)

@@ -15,7 +15,7 @@ import httpx
 import numpy as np
 import pytest
 
-from service.errors import RobotFault, RobotTimeout
+from service.errors import RobotFault, RobotRejected, RobotTimeout
 from service.geometry import quat_xyzw_from_T
 from service.robots import DEFAULT_HOME_T_BASE_EE, HttpRobot
 
@@ -38,12 +38,12 @@ def target(dx_m: float = 0.0, dy_m: float = 0.0) -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def bridge() -> Iterator[str]:
-    """A bridge whose 2nd move fails (the CLI flag), 20x faster than real time."""
+    """A bridge whose 2nd move fails (the CLI flag), 20x faster than real time, 1.2 m reach."""
     port = free_port()
     with tempfile.TemporaryFile() as err:
         proc = subprocess.Popen(
             [sys.executable, "-m", "service.cli", "sim", "robot-bridge", "--port", str(port),
-             "--fail-on-move", "2", "--time-scale", "20"],
+             "--fail-on-move", "2", "--time-scale", "20", "--max-reach", "1.2"],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err,
         )  # fmt: skip
         base = f"http://127.0.0.1:{port}"
@@ -117,6 +117,14 @@ def test_injected_faults_fail_the_move_and_stop_is_sent(bridge: str) -> None:
         after = robot.state()
         assert after.moving is False
         np.testing.assert_allclose(after.T_base_ee, before.T_base_ee, atol=1e-12)
+
+
+def test_an_unreachable_pose_is_a_4xx_and_stop_is_sent(bridge: str) -> None:
+    with HttpRobot(bridge, move_timeout_s=5.0) as robot:
+        n = stops(bridge)
+        with pytest.raises(RobotRejected, match=r"HTTP 422: move .* beyond its reach of 1\.200 m"):
+            robot.move(target(dx_m=1.0))
+        assert stops(bridge) == n + 1
 
 
 def test_the_bridge_speaks_the_contract_and_refuses_bad_input(bridge: str) -> None:

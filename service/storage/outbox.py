@@ -21,7 +21,9 @@ from sqlalchemy.orm import Session
 
 from service.alerts.delivery import OutboxEntry
 from service.alerts.events import AlertEvent
+from service.alerts.rules import Alert, AlertKind, Severity
 from service.storage.db import Database
+from service.storage.tables import Alert as AlertRow
 from service.storage.tables import AlertSink, OutboxEvent
 
 #: the longest error text kept per row
@@ -188,6 +190,57 @@ class OutboxRepository:
             )
         )
         return int(n or 0)
+
+
+def alert_of(row: AlertRow) -> Alert:
+    """An ``alerts`` row as the alerts package's value (its id is the row's id as text)."""
+    return Alert(
+        id=str(row.id),
+        rig_id=row.rig_id,
+        camera_id=row.camera_id,
+        kind=AlertKind(row.kind),
+        severity=Severity(row.severity),
+        summary=row.summary,
+        started_at=row.started_at.timestamp(),
+        value=row.value,
+        threshold=row.threshold,
+        unit=row.unit,
+        episode_id=row.episode_id,
+        resolved_at=None if row.resolved_at is None else row.resolved_at.timestamp(),
+        clean_episodes=row.clear_episodes,
+    )
+
+
+class AlertStateReader:
+    """What the Alertmanager re-send reads (:class:`service.alerts.AlertReader`)."""
+
+    def __init__(self, session: Session) -> None:
+        self.s = session
+
+    def firing_alerts(self) -> Sequence[Alert]:
+        rows = self.s.scalars(
+            select(AlertRow).where(AlertRow.state == "firing").order_by(AlertRow.id)
+        )
+        return [alert_of(r) for r in rows]
+
+    def resolved_since(self, t: float) -> Sequence[Alert]:
+        rows = self.s.scalars(
+            select(AlertRow)
+            .where(AlertRow.state == "resolved", AlertRow.resolved_at >= _dt(t))
+            .order_by(AlertRow.id)
+        )
+        return [alert_of(r) for r in rows]
+
+
+def alert_readers(db: Database) -> Callable[[], AbstractContextManager[AlertStateReader]]:
+    """Read-only units of work for :func:`service.alerts.resend_to_alertmanager`."""
+
+    @contextmanager
+    def unit() -> Iterator[AlertStateReader]:
+        with db.read() as uow:
+            yield AlertStateReader(uow.session)
+
+    return unit
 
 
 def outbox_units(db: Database) -> Callable[[], AbstractContextManager[OutboxRepository]]:

@@ -222,3 +222,79 @@ def test_kill_9_during_delivery_then_a_restart_delivers(migrated_db: Database) -
     assert worker.run_once().delivered == []  # the dead process's lease still holds
     clock.advance(120.0)
     assert len(worker.run_once().delivered) == 1 and seen == ["a1.firing"]
+
+
+def test_alertmanager_re_send_reads_firing_and_recently_resolved_rows(
+    migrated_db: Database,
+) -> None:
+    import json
+    from datetime import UTC, datetime
+
+    from storage_helpers import seed
+
+    from service.alerts.delivery import resend_to_alertmanager
+    from service.alerts.sinks import AlertmanagerSink
+    from service.storage.outbox import alert_readers
+    from service.storage.tables import Alert as AlertRow
+
+    db = migrated_db
+    seed(db)
+    now = db.clock()
+
+    def at(t: float) -> datetime:
+        return datetime.fromtimestamp(t, UTC)
+
+    with db.write() as uow:
+        common: dict[str, Any] = dict(
+            rig_id="arm-1", severity="warning", summary="s", detail={}, started_at=at(now - 3600)
+        )
+        uow.session.add_all(
+            [
+                AlertRow(
+                    camera_id="overhead",
+                    kind="fixed_tag_drift",
+                    state="firing",
+                    value=2.6,
+                    threshold=2.0,
+                    unit="mm",
+                    episode_id="ep-1",
+                    **common,
+                ),
+                AlertRow(camera_id=None, kind="recalibration_failed", state="firing", **common),
+                AlertRow(
+                    camera_id="wrist",
+                    kind="temporal_offset",
+                    state="resolved",
+                    resolved_at=at(now - 60),
+                    **common,
+                ),
+                AlertRow(
+                    camera_id="side",
+                    kind="camera_stale",
+                    state="resolved",
+                    resolved_at=at(now - 900),
+                    **common,
+                ),
+            ]
+        )
+    bodies: list[Any] = []
+
+    def am(req: httpx.Request) -> httpx.Response:
+        bodies.append(json.loads(req.content))
+        return httpx.Response(200)
+
+    sink = AlertmanagerSink(
+        name="am",
+        url="http://am:9093",
+        links=Links(base_url="http://cw"),
+        client=httpx.Client(transport=httpx.MockTransport(am)),
+        clock=db.clock,
+    )
+    out = resend_to_alertmanager({"am": sink}, alert_readers(db), db.clock)
+    assert out["am"].kind.value == "delivered"
+    got = [(a["labels"]["kind"], a["labels"].get("camera")) for a in bodies[0]]
+    assert got == [
+        ("fixed_tag_drift", "overhead"),
+        ("recalibration_failed", None),
+        ("temporal_offset", "wrist"),
+    ]

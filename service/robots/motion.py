@@ -84,6 +84,17 @@ class Motion:
         """(4, 4) end-effector pose at ``t_s`` (before the start: ``T_from``)."""
         return interpolate_T(self.T_from, self.T_to, self.progress(t_s))
 
+    def ending_at(self, t_s: float) -> Motion:
+        """This motion shifted in time to end at ``t_s`` (a waiting clock woke a hair early)."""
+        return Motion(
+            t_start_s=t_s - self.duration_s,
+            T_from=self.T_from,
+            T_to=self.T_to,
+            duration_s=self.duration_s,
+            accel_s=self.accel_s,
+            peak_rate_1_s=self.peak_rate_1_s,
+        )
+
     def stopped_at(self, t_s: float) -> Motion:
         """This motion cut short at ``t_s``."""
         return Motion(

@@ -181,6 +181,10 @@ class SimRobot:
         with self._lock:
             self.moves_completed += 1
             now = self.clock.now()
+            last = self._motions[-1] if self._motions else None
+            if last is not None and last.t_stop_s is None and now < last.t_end_s:
+                # A real clock's wait can return microseconds before the end: the move is done.
+                self._motions[-1] = last.ending_at(now)
             return RobotState(
                 timestamp_s=now, T_base_ee=self._pose_at_locked(now), moving=self._moving(now)
             )

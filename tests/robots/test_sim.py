@@ -267,3 +267,19 @@ def test_clock_and_limit_arguments_are_checked() -> None:
         SimClock().advance(-1.0)
     with pytest.raises(ValueError, match="move_timeout_s"):
         SimRobot(move_timeout_s=math.inf)
+
+
+class EarlyClock(SimClock):
+    """A clock whose waits wake 5 us early, as real event waits can."""
+
+    def wait(self, event: threading.Event, timeout_s: float) -> bool:
+        self.advance(max(0.0, timeout_s - 5e-6))
+        return event.is_set()
+
+
+def test_a_move_is_done_when_the_wait_wakes_a_hair_early() -> None:
+    robot = SimRobot(clock=EarlyClock())
+    state = robot.move(shifted(dx_m=0.2))
+    assert state.moving is False
+    np.testing.assert_allclose(state.T_base_ee, shifted(dx_m=0.2), atol=1e-12)
+    assert robot.state().moving is False

@@ -95,3 +95,9 @@ def migrated_db(db_url: str) -> Iterator[object]:
         yield db
     finally:
         db.dispose()
+
+
+@pytest.fixture
+def clock() -> FakeClock:
+    """A FakeClock starting at 1_765_000_000.0 Unix seconds."""
+    return FakeClock()

@@ -1,0 +1,30 @@
+"""The app factory: routers, error handlers and auth over one database and one settings object."""
+
+from __future__ import annotations
+
+from fastapi import FastAPI
+
+from service.api import errors
+from service.api.auth import Authenticator
+from service.api.context import ApiContext
+from service.api.routes import calibrations, episodes, health, rigs
+from service.config import Settings
+from service.storage import Database, head_revision
+
+DESCRIPTION = """Calwatch keeps the cameras of robot data-collection rigs calibrated and says,
+for every recorded episode, which calibration was active. Send `Authorization: Bearer <token>`;
+roles: read < ingest < admin (each route's `x-required-role`). Errors are
+`{"error": {"code", "message", "details"}}`."""
+
+
+def create_app(*, settings: Settings, db: Database) -> FastAPI:
+    """The HTTP API over ``db``; the caller has migrated it and synced the rigs."""
+    app = FastAPI(title="Calwatch", version="0.1.0", description=DESCRIPTION)
+    app.state.ctx = ApiContext(db=db, settings=settings, head_revision=head_revision())
+    app.state.authenticator = Authenticator(settings.auth.tokens)
+    errors.install(app)
+    app.include_router(health.router)
+    app.include_router(rigs.router)
+    app.include_router(calibrations.router)
+    app.include_router(episodes.router)
+    return app

@@ -1,0 +1,91 @@
+"""Episodes: start (pins the active version), end, get, list, the pinned calibration."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query
+from fastapi.responses import JSONResponse
+
+from service.api.auth import role
+from service.api.context import Ctx, EpisodeIdPath, RigId
+from service.api.render import episode_json, version_json
+from service.api.schemas import EpisodeEndIn, EpisodeStartIn
+from service.errors import NotFound
+
+router = APIRouter(prefix="/v1/rigs/{rig}/episodes", tags=["episodes"])
+
+
+@router.post(
+    "",
+    status_code=201,
+    **role("ingest"),
+    responses={200: {"description": "the same start again: the same answer"}},
+)
+def start_episode(ctx: Ctx, rig: RigId, body: EpisodeStartIn) -> JSONResponse:
+    """Start an episode: pins the version active now. Repeating it answers the same (200)."""
+    with ctx.db.write() as uow:
+        started = uow.episodes.start(rig, body.episode_id, body.started_at)
+        ep = started.episode
+        version = (
+            uow.calibrations.get(rig, ep.calibration_version)
+            if ep.calibration_version is not None
+            else None
+        )
+    return JSONResponse(
+        {
+            "episode_id": ep.episode_id,
+            "rig_id": ep.rig_id,
+            "started_at": ep.started_at,
+            "calibration_version": ep.calibration_version,
+            "calibration": version_json(version) if version else None,
+        },
+        status_code=201 if started.created else 200,
+    )
+
+
+@router.post("/{episode}/end", status_code=202, **role("ingest"))
+def end_episode(ctx: Ctx, rig: RigId, episode: EpisodeIdPath, body: EpisodeEndIn) -> dict[str, Any]:
+    """End an episode; its analysis runs once its accepted frames are processed."""
+    with ctx.db.write() as uow:
+        ep = uow.episodes.end(rig, episode, body.ended_at)
+        metrics = uow.episodes.metrics(ep.pk)
+    return episode_json(ep, metrics)
+
+
+@router.get("", **role("read"))
+def list_episodes(
+    ctx: Ctx,
+    rig: RigId,
+    flagged: bool | None = None,
+    since: Annotated[
+        float | None, Query(description="started_at >= since", allow_inf_nan=False)
+    ] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> dict[str, Any]:
+    """Episodes, newest first (by started_at)."""
+    with ctx.db.read() as uow:
+        eps = uow.episodes.recent(rig, flagged=flagged, since=since, limit=limit)
+        out = [episode_json(e, uow.episodes.metrics(e.pk)) for e in eps]
+    return {"episodes": out}
+
+
+@router.get("/{episode}", **role("read"))
+def get_episode(ctx: Ctx, rig: RigId, episode: EpisodeIdPath) -> dict[str, Any]:
+    """One episode with its metrics."""
+    with ctx.db.read() as uow:
+        ep = uow.episodes.get(rig, episode)
+        return episode_json(ep, uow.episodes.metrics(ep.pk))
+
+
+@router.get("/{episode}/calibration", **role("read"))
+def episode_calibration(ctx: Ctx, rig: RigId, episode: EpisodeIdPath) -> dict[str, Any]:
+    """The calibration version pinned when the episode started."""
+    with ctx.db.read() as uow:
+        ep = uow.episodes.get(rig, episode)
+        if ep.calibration_version is None:
+            raise NotFound(
+                f"episode {episode!r} started while rig {rig!r} had no active calibration",
+                details={"episode_id": episode},
+            )
+        return version_json(uow.calibrations.get(rig, ep.calibration_version))

@@ -1,0 +1,83 @@
+"""The composition root: settings load once here, and everything is built from them."""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+from fastapi import FastAPI
+
+from service.api import create_app
+from service.config import RigConfig, Settings, load_settings
+from service.storage import CameraRecord, Database, RigRecord, upgrade
+
+log = logging.getLogger("calwatch.daemon")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Daemon:
+    """The built service: its settings, database and HTTP app."""
+
+    settings: Settings
+    db: Database
+    app: FastAPI
+
+    def close(self) -> None:
+        self.db.dispose()
+
+
+def rig_record(rig: RigConfig) -> RigRecord:
+    """What storage keeps of a configured rig."""
+    return RigRecord(
+        id=rig.id,
+        robot_adapter=rig.robot.adapter,
+        cameras=tuple(
+            CameraRecord(
+                camera_id=c.id,
+                serial=c.serial,
+                role=c.role,
+                parent=c.parent_frame,
+                width=c.width,
+                height=c.height,
+                model=c.model,
+            )
+            for c in rig.cameras
+        ),
+    )
+
+
+def open_database(settings: Settings, *, clock: Callable[[], float] = time.time) -> Database:
+    """Connect, apply pending migrations and sync the configured rigs."""
+    db = Database(settings.database_url, clock=clock)
+    upgrade(db.engine)
+    with db.write() as uow:
+        uow.rigs.sync([rig_record(r) for r in settings.rigs], now=uow.now())
+    return db
+
+
+def build(settings: Settings, *, clock: Callable[[], float] = time.time) -> Daemon:
+    """Everything the daemon runs, from one settings object."""
+    Path(settings.spool_dir).mkdir(parents=True, exist_ok=True)
+    db = open_database(settings, clock=clock)
+    app = create_app(settings=settings, db=db)
+    log.info("calwatch ready: %d rig(s) on %s", len(settings.rigs), db.dialect)
+    return Daemon(settings=settings, db=db, app=app)
+
+
+def build_from_file(
+    path: str | Path, env: Mapping[str, str], *, clock: Callable[[], float] = time.time
+) -> Daemon:
+    return build(load_settings(path, env), clock=clock)
+
+
+def serve(daemon: Daemon, *, host: str = "127.0.0.1", port: int = 8000) -> None:
+    """Run the daemon under uvicorn until interrupted (one worker: the scheduler runs once)."""
+    import uvicorn
+
+    try:
+        uvicorn.run(daemon.app, host=host, port=port, log_level="info")
+    finally:
+        daemon.close()

@@ -361,9 +361,9 @@ def render_frame(
     )
     black = np.float32(im.black_level_dn)
     if im.colour:
-        dn = cv2.merge([rad * gain * g + black for g in _COLOUR_GAINS])
+        dn = np.asarray(cv2.merge([rad * gain * g + black for g in _COLOUR_GAINS]), np.float32)
     else:
-        dn = cv2.multiply(rad, gain)
+        dn = np.asarray(cv2.multiply(rad, gain), np.float32)
         dn += black
     if im.read_noise_dn > 0 or im.shot_noise_gain > 0:
         sigma = dn * np.float32(im.shot_noise_gain)

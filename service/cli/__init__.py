@@ -21,6 +21,21 @@ def _register() -> None:
     from service.cli import sim
 
     app.add_typer(sim.app, name="sim")
+    from service.cli import serve
+
+    app.command("serve")(serve.serve)
+    from service.cli import db
+
+    app.add_typer(db.app, name="db")
+    from service.cli import config_cmd
+
+    app.add_typer(config_cmd.app, name="config")
+    from service.cli import token
+
+    app.add_typer(token.app, name="token")
+    from service.cli import demo
+
+    app.command("demo")(demo.demo)
 
 
 def main() -> None:

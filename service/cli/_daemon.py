@@ -1,0 +1,25 @@
+"""Loading a config and opening its database for CLI commands, with one-line failures."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from service.cli._common import fail
+from service.config import Settings, load_settings
+from service.errors import CalwatchError
+
+
+def settings_or_exit(path: Path) -> Settings:
+    """The validated settings of ``path``; exit 2 with the key, value and why otherwise."""
+    try:
+        return load_settings(path, os.environ)
+    except CalwatchError as e:
+        fail(f"{path}: {e.message}")
+
+
+def describe_db_error(url: str, e: Exception) -> str:
+    """A one-line reason a database could not be used (no password in it)."""
+    safe = url.split("@")[-1] if "@" in url else url
+    first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    return f"cannot use the database {safe}: {first}"

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import json
 import logging
+import math
 from typing import Any
 
 from fastapi import FastAPI, Request
@@ -101,8 +103,6 @@ def install(app: FastAPI) -> None:
 
 def _safe(details: dict[str, Any]) -> dict[str, Any]:
     """Details as JSON can carry them (no NaN, no objects)."""
-    import json
-    import math
 
     def clean(v: Any) -> Any:
         if isinstance(v, float) and not math.isfinite(v):

@@ -12,7 +12,13 @@ from service.monitoring.fixed import (
     fixed_tag_drift,
     observed_tag_poses,
 )
-from service.monitoring.led import LedRegion, led_intensity, led_transitions, temporal_skews
+from service.monitoring.led import (
+    LedRegion,
+    led_intensity,
+    led_transition_intervals,
+    led_transitions,
+    temporal_skews,
+)
 from service.monitoring.poses import average_pose, camera_pose_from_tags, rigid_fit
 from service.monitoring.types import (
     UNITS,
@@ -52,6 +58,7 @@ __all__ = [
     "exceeds",
     "fixed_tag_drift",
     "led_intensity",
+    "led_transition_intervals",
     "led_transitions",
     "make_metric",
     "observed_tag_poses",

@@ -42,13 +42,17 @@ def look_at(
     return make_T(np.column_stack([x, np.cross(z, x), z]), e)
 
 
-def pinhole(fx: float) -> CameraModel:
+def pinhole(fx: float, k1: float = 0.0) -> CameraModel:
     K = np.array([[fx, 0, (WIDTH - 1) / 2], [0, fx, (HEIGHT - 1) / 2], [0, 0, 1.0]])
-    return CameraModel(model="pinhole", width=WIDTH, height=HEIGHT, K=K, dist=np.zeros(5))
+    dist = np.array([k1, 0.0, 0.0, 0.0, 0.0])
+    return CameraModel(model="pinhole", width=WIDTH, height=HEIGHT, K=K, dist=dist)
 
 
-FIXED_MODEL = pinhole(700.0)
-WRIST_MODEL = pinhole(520.0)
+FIXED_MODEL = pinhole(700.0, k1=0.01)
+# Each lens has its own distortion: service.sim's ray-map cache shares rays between same-size
+# models of one distortion (rescaling by K), which blanks the edges of a wider view derived
+# from a narrower one.
+WRIST_MODEL = pinhole(520.0, k1=-0.03)
 T_BASE_FIXED = look_at([0.55, -0.6, 0.55], TAG_CENTRE)
 #: Wrist camera on the flange: 50 mm off-axis, looking along the ee's z (down when the ee is).
 T_EE_WRIST = make_T(rvec_to_R([0.0, 0.0, 0.3]), [0.05, 0.0, 0.03])

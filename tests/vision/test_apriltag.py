@@ -38,7 +38,9 @@ NASA = (
 def camera(model: str = "pinhole", fx: float = 900.0) -> CameraModel:
     K = np.array([[fx, 0, (W - 1) / 2 + 3.2], [0, fx * 1.001, (H - 1) / 2 - 2.1], [0, 0, 1.0]])
     dist = {
-        "pinhole": np.zeros(5),
+        # a trace of distortion keeps service.sim's ray cache from sharing rays with other
+        # same-size pinhole cameras of the suite (it rescales them by K)
+        "pinhole": np.array([0.004, 0.0, 0.0, 0.0, 0.0]),
         "rational": np.array([0.25, -0.1, 0.001, -0.0005, 0.01, 0.6, -0.05, 0.05]),
         "fisheye": np.array([0.05, -0.01, 0.003, -0.001]),
     }[model]
@@ -197,7 +199,7 @@ def test_bad_images_say_what_is_wrong() -> None:
         to_gray_u8(np.zeros((10, 10), np.float32))
     with pytest.raises(TagDetectionFailed, match="at least 8x8"):
         to_gray_u8(np.zeros((4, 4), np.uint8))
-    with pytest.raises(TagDetectionFailed, match="CameraModel.scaled"):
+    with pytest.raises(TagDetectionFailed, match=r"CameraModel\.scaled"):
         detect_tags(np.zeros((240, 320), np.uint8), cam, size_m=SIZE_M)
     assert detect_tags(np.zeros((H, W), np.uint8), cam, size_m=SIZE_M) == []
 

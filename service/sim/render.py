@@ -175,7 +175,18 @@ def _background(scene: Scene, camera_id: str, model: CameraModel, T_base_cam: Ar
     return canvas
 
 
+@lru_cache(maxsize=16)
+def _half_rays(rays: RayMap) -> NDArray[np.float32]:
+    """(H/2, W/2, 2) rays through the centres of 2x2 pixel blocks (block means of ``rays``)."""
+    h, w = rays.xy.shape[:2]
+    return np.asarray(
+        cv2.resize(rays.xy, (w // 2, h // 2), interpolation=cv2.INTER_AREA), np.float32
+    )
+
+
 def _draw_table(canvas: Image8, scene: Scene, model: CameraModel, T_base_cam: Array) -> None:
+    """The table plane z = table_z_m of base. Its texture is smooth, so when no pixel looks
+    above the horizon it is rendered at half resolution and upsampled (4x fewer samples)."""
     if scene.table_z_m is None:
         return
     rays = ray_map(model, 1)
@@ -187,19 +198,27 @@ def _draw_table(canvas: Image8, scene: Scene, model: CameraModel, T_base_cam: Ar
         return  # camera under the table
     Ginv = _plane_homography(T_cam_table)
     H0 = tex.A_tex_m @ Ginv
-    level = _choose_level(tex, H0, rays, (0, 0, model.width, model.height), 0.5)
-    coords = cv2.perspectiveTransform(rays.xy, _level_matrix(level) @ H0)
-    img = cv2.remap(
-        tex.levels[level], coords, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101
-    )
     # 1 / depth is affine in the ray, so its extremes over the image lie at the corners of the
     # rays' bounding box: when all four are positive, no pixel looks above the horizon.
     x0, y0, x1, y1 = rays.xy_bounds
     corners = np.array([[x0, y0, 1.0], [x1, y0, 1.0], [x0, y1, 1.0], [x1, y1, 1.0]]) @ Ginv[2]
-    if np.all(corners > 0) and rays.valid is None:
+    everywhere = bool(np.all(corners > 0)) and rays.valid is None
+    half = everywhere and model.width % 2 == 0 and model.height % 2 == 0
+    xy = _half_rays(rays) if half else rays.xy
+    # quantile 0.9: most of the table gets texels no wider than a sample (no moire)
+    level = _choose_level(tex, H0, rays, (0, 0, model.width, model.height), 0.9) + int(half)
+    level = min(level, len(tex.levels) - 1)
+    coords = cv2.perspectiveTransform(xy, _level_matrix(level) @ H0)
+    img = cv2.remap(
+        tex.levels[level], coords, None, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT_101
+    )
+    if half:
+        canvas[...] = cv2.resize(img, (model.width, model.height), interpolation=cv2.INTER_LINEAR)
+        return
+    if everywhere:
         canvas[...] = img
         return
-    invd = rays.xy[..., 0] * np.float32(Ginv[2, 0]) + rays.xy[..., 1] * np.float32(Ginv[2, 1])
+    invd = xy[..., 0] * np.float32(Ginv[2, 0]) + xy[..., 1] * np.float32(Ginv[2, 1])
     invd += np.float32(Ginv[2, 2])
     hit = invd > 0
     if rays.valid is not None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import sqlite3
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -49,9 +50,19 @@ def rig_record(rig: RigConfig) -> RigRecord:
     )
 
 
+#: SQLite releases before this have a rare WAL-reset corruption bug (sqlite.org/wal.html).
+SQLITE_WAL_FIXED = (3, 52, 0)
+
+
 def open_database(settings: Settings, *, clock: Callable[[], float] = time.time) -> Database:
     """Connect, apply pending migrations and sync the configured rigs."""
     db = Database(settings.database_url, clock=clock)
+    if db.dialect == "sqlite" and sqlite3.sqlite_version_info < SQLITE_WAL_FIXED:
+        log.warning(
+            "SQLite %s predates the WAL-reset fix of 3.52.0 (a rare corruption under concurrent "
+            "checkpoint and write); a fleet or heavy ingest should use PostgreSQL",
+            sqlite3.sqlite_version,
+        )
     upgrade(db.engine)
     with db.write() as uow:
         uow.rigs.sync([rig_record(r) for r in settings.rigs], now=uow.now())

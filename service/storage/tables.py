@@ -58,6 +58,7 @@ RUN_STATES = (
 #: States of a recalibration run that has not finished: at most one such run per rig.
 RUN_ACTIVE_STATES = ("queued", "moving", "capturing", "solving", "validating")
 RUN_TRIGGERS = ("manual", "drift", "schedule")
+JOB_STATES = ("queued", "running", "succeeded", "failed")
 
 
 def _in(column: str, values: tuple[str, ...]) -> str:
@@ -385,3 +386,33 @@ class RecalibrationRun(Base):
     validation: Mapped[dict[str, Any] | None] = mapped_column(Json, nullable=True)
     error: Mapped[dict[str, Any] | None] = mapped_column(Json, nullable=True)
     detail: Mapped[dict[str, Any] | None] = mapped_column(Json, nullable=True)
+
+
+class Job(Base):
+    """An offline job (``kind: intrinsics`` for POST .../cameras/{cam}/intrinsics).
+
+    ``input`` says what to work on (e.g. the spooled image paths), ``report`` what came out;
+    a successful job names the candidate version it created.
+    """
+
+    __tablename__ = "jobs"
+    __table_args__ = (
+        CheckConstraint(_in("state", JOB_STATES), name="state"),
+        Index("ix_jobs_rig", "rig_id", "id"),
+        Index("ix_jobs_state", "state", "id"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    rig_id: Mapped[str] = mapped_column(ForeignKey("rigs.id", ondelete="CASCADE"))
+    camera_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    kind: Mapped[str] = mapped_column(String(32))
+    state: Mapped[str] = mapped_column(String(16))
+    input: Mapped[dict[str, Any]] = mapped_column(Json)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    started_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    finished_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    result_version_id: Mapped[int | None] = mapped_column(
+        ForeignKey("calibration_versions.id"), nullable=True
+    )
+    report: Mapped[dict[str, Any] | None] = mapped_column(Json, nullable=True)
+    error: Mapped[dict[str, Any] | None] = mapped_column(Json, nullable=True)

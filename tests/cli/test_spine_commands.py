@@ -58,7 +58,9 @@ def test_db_upgrade_current_downgrade(cli: CliRunner, db_url: str, tmp_path: Pat
     cfg.write_text(yaml.safe_dump(d))
     r = cli.invoke(app, ["db", "upgrade", "--config", str(cfg)])
     assert r.exit_code == 0, r.output
-    assert "empty -> 0001" in r.output
+    from service.storage import head_revision
+
+    assert f"empty -> {head_revision()}" in r.output
     r = cli.invoke(app, ["db", "current", "--config", str(cfg)])
     assert "up to date" in r.output
     r = cli.invoke(app, ["db", "downgrade", "--config", str(cfg), "--to", "base"])

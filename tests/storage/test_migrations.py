@@ -81,3 +81,23 @@ def test_sqlite_writes_begin_immediate(tmp_path) -> None:
     finally:
         other.close()
         db.dispose()
+
+
+def test_every_revision_steps_up_and_down(tmp_path) -> None:
+    """Each migration on its own, both ways (SQLite; batch mode is where steps go wrong)."""
+    from alembic.script import ScriptDirectory
+
+    from service.storage.migrate import alembic_config
+
+    revs = [s.revision for s in ScriptDirectory.from_config(alembic_config()).walk_revisions()]
+    revs.reverse()  # base first
+    db = Database(f"sqlite:///{tmp_path}/steps.db", clock=lambda: 0.0)
+    try:
+        for rev in revs:
+            upgrade(db.engine, rev)
+            assert current_revision(db.engine) == rev
+        for prev in [*reversed(revs[:-1]), None]:
+            downgrade(db.engine, prev or "base")
+            assert current_revision(db.engine) == prev
+    finally:
+        db.dispose()

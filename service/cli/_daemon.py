@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -15,7 +16,14 @@ def settings_or_exit(path: Path) -> Settings:
     try:
         return load_settings(path, os.environ)
     except CalwatchError as e:
-        fail(f"{path}: {e.message}")
+        fail(e.message if e.message.startswith(str(path)) else f"{path}: {e.message}")
+
+
+def setup_logging() -> None:
+    """One line per event on stderr for the daemon's own loggers (uvicorn keeps its own)."""
+    logging.basicConfig(
+        level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
 
 
 def describe_db_error(url: str, e: Exception) -> str:

@@ -66,4 +66,7 @@ def demo(
     if no_serve:
         daemon.close()
         return
+    from service.cli._daemon import setup_logging
+
+    setup_logging()
     serve(daemon, host=host, port=port)

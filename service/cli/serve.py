@@ -7,7 +7,7 @@ from pathlib import Path
 import typer
 
 from service.cli._common import fail
-from service.cli._daemon import describe_db_error, settings_or_exit
+from service.cli._daemon import describe_db_error, settings_or_exit, setup_logging
 
 
 def serve(
@@ -20,6 +20,7 @@ def serve(
     from service.daemon import serve as run
 
     settings = settings_or_exit(config)
+    setup_logging()
     try:
         daemon = build(settings)
     except Exception as e:  # a database that does not answer or cannot be migrated

@@ -8,6 +8,7 @@ threshold``. The calibration is read through structural protocols, so
 from service.monitoring.fixed import (
     camera_motion,
     ee_projection,
+    ee_tag_temporal_offset,
     establish_camera_references,
     fixed_tag_drift,
     observed_tag_poses,
@@ -32,6 +33,7 @@ from service.monitoring.types import (
     make_metric,
 )
 from service.monitoring.wrist import (
+    align_clock,
     camera_positions_from_tags,
     establish_rig_references,
     temporal_offset,
@@ -48,11 +50,13 @@ __all__ = [
     "Metric",
     "RobotTrajectory",
     "TagReferenceLike",
+    "align_clock",
     "average_pose",
     "camera_motion",
     "camera_pose_from_tags",
     "camera_positions_from_tags",
     "ee_projection",
+    "ee_tag_temporal_offset",
     "establish_camera_references",
     "establish_rig_references",
     "exceeds",

@@ -29,6 +29,7 @@ from service.monitoring.types import (
     frames_of,
     make_metric,
 )
+from service.monitoring.wrist import align_clock
 from service.vision.targets import tag_corners_tag
 
 Array = NDArray[np.float64]
@@ -224,4 +225,41 @@ def ee_projection(
         threshold_px,
         int(e.size),
         {"p95_px": round(float(np.percentile(e, 95)), 4)},
+    )
+
+
+def ee_tag_temporal_offset(
+    cal: CameraCalibrationLike,
+    frames: Sequence[FrameTags],
+    robot: RobotTrajectory,
+    *,
+    ee_tag_id: int,
+    T_ee_tag: Array,
+    threshold_ms: float | None,
+    search_s: float = 0.1,
+    min_speed_m_s: float = 0.03,
+    min_frames: int = 8,
+) -> Metric:
+    """``temporal_offset_ms`` of a fixed camera that sees the ee tag: the tag's centre through
+    this calibration (``T_base_cam @ T_cam_tag``) against FK (``T_base_ee(t) @ T_ee_tag``)."""
+    _require_fixed(cal)
+    seen = [
+        (f.timestamp_s, (cal.T_parent_camera @ d.T_cam_tag)[:3, 3])
+        for f in frames_of(frames, cal.camera_id)
+        for d in f.detections
+        if d.tag_id == ee_tag_id
+    ]
+    ts = np.array([t for t, _ in seen], dtype=np.float64)
+    p = np.array([q for _, q in seen], dtype=np.float64).reshape(-1, 3)
+    track = (robot.T_base_ee @ np.asarray(T_ee_tag))[:, :3, 3]  # (N, 3) tag centre by FK
+    return align_clock(
+        cal.camera_id,
+        ts,
+        p,
+        robot.times_s,
+        track,
+        threshold_ms=threshold_ms,
+        search_s=search_s,
+        min_speed_m_s=min_speed_m_s,
+        min_frames=min_frames,
     )

@@ -9,6 +9,7 @@ makes the two trajectories agree best is the clock offset.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -177,6 +178,80 @@ def wrist_discrepancy_window(
     )
 
 
+def _interp_track(track_t: Array, track_p: Array, query_s: Array) -> Array:
+    """(M, 3) positions of a (N, 3) track sampled at ``track_t`` (N,), linear per axis."""
+    return np.stack([np.interp(query_s, track_t, track_p[:, k]) for k in range(3)], axis=1)
+
+
+def align_clock(
+    camera_id: str,
+    times_s: Array,
+    p_seen: Array,
+    track_t: Array,
+    track_p: Array,
+    *,
+    threshold_ms: float | None,
+    search_s: float = 0.1,
+    grid_step_s: float = 0.002,
+    min_speed_m_s: float = 0.03,
+    min_frames: int = 8,
+) -> Metric:
+    """``temporal_offset_ms``: the shift ``dt`` (robot_time = frame_timestamp + dt) that best
+    aligns positions seen at frame times ``times_s`` (M,) / ``p_seen`` (M, 3) with the same
+    point's robot track ``track_p`` (N, 3) at robot times ``track_t`` (N,).
+
+    The cost of a shift is the spread of the residuals (seen - track(t + dt)) about their mean,
+    Huber-weighted past 3 mm, so a constant calibration error does not pull the estimate and a
+    rare wrong tag pose does not drag it. A grid over ``+-search_s`` finds the basin; a bounded
+    1-D minimisation within one grid step around it refines it. Unobservable (None,
+    ``detail.reason = "unobservable"``) when the track's median speed at the frames is under
+    ``min_speed_m_s`` or fewer than ``min_frames`` frames stay inside the track for every shift.
+    """
+    ts = np.asarray(times_s, dtype=np.float64).reshape(-1)
+    p = np.asarray(p_seen, dtype=np.float64).reshape(-1, 3)
+    kind = "temporal_offset_ms"
+    if track_t.size < 2:
+        why: dict[str, Any] = {"reason": "unobservable", "why": "fewer than two robot states"}
+        return make_metric(kind, camera_id, None, threshold_ms, 0, why)
+    inside = (ts - search_s >= track_t[0]) & (ts + search_s <= track_t[-1])
+    ts, p = ts[inside], p[inside]
+    if ts.size < min_frames:
+        why = {"reason": "unobservable", "why": f"{ts.size} usable frames, need {min_frames}"}
+        return make_metric(kind, camera_id, None, threshold_ms, int(ts.size), why)
+    h = 0.005
+    v = (_interp_track(track_t, track_p, ts + h) - _interp_track(track_t, track_p, ts - h)) / (
+        2 * h
+    )
+    speed = float(np.median(np.linalg.norm(v, axis=1)))
+    if speed < min_speed_m_s:
+        why = {
+            "reason": "unobservable",
+            "median_speed_m_s": round(speed, 5),
+            "min_speed_m_s": min_speed_m_s,
+        }
+        return make_metric(kind, camera_id, None, threshold_ms, int(ts.size), why)
+
+    def cost(dt: float) -> float:
+        r = p - _interp_track(track_t, track_p, ts + dt)  # (M, 3)
+        r = r - np.mean(r, axis=0)
+        a = np.sqrt(np.sum(r**2, axis=1))
+        c = 0.003
+        return float(np.sum(np.where(a < c, 0.5 * a**2, c * (a - 0.5 * c))))
+
+    grid = np.arange(-search_s, search_s + 0.5 * grid_step_s, grid_step_s)
+    costs = np.array([cost(float(g)) for g in grid])
+    i = int(np.argmin(costs))
+    lo = float(grid[max(i - 1, 0)])
+    hi = float(grid[min(i + 1, grid.size - 1)])
+    res = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-5})
+    detail = {
+        "median_speed_m_s": round(speed, 5),
+        "search_ms": 1000.0 * search_s,
+        "at_search_edge": i in (0, grid.size - 1),
+    }
+    return make_metric(kind, camera_id, 1000.0 * float(res.x), threshold_ms, int(ts.size), detail)
+
+
 def temporal_offset(
     cal: CameraCalibrationLike,
     frames: Sequence[FrameTags],
@@ -189,83 +264,20 @@ def temporal_offset(
     min_speed_m_s: float = 0.03,
     min_frames: int = 8,
 ) -> Metric:
-    """``temporal_offset_ms``: the shift ``dt`` with robot_time = frame_timestamp + dt that best
-    aligns the camera's trajectory from the tags with FK x hand-eye.
-
-    The cost of a shift is the spread of the position residuals (tags - FK(t + dt)) about their
-    mean, so a constant hand-eye error does not pull the estimate. A grid over ``+-search_s``
-    finds the basin; a bounded 1-D minimisation within one grid step refines it. Unobservable
-    (None, ``detail.reason = "unobservable"``) when the camera's FK speed over the frames has a
-    median under ``min_speed_m_s``, or fewer than ``min_frames`` frames stay inside the robot
-    states for every shift.
-    """
+    """``temporal_offset_ms`` of a wrist camera: its positions from the fixed tags against
+    FK x hand-eye (see :func:`align_clock`)."""
     _require_wrist(cal)
     ts, p_tags = camera_positions_from_tags(cal, frames, refs)
-    if robot.times_s.size < 2:
-        return make_metric(
-            "temporal_offset_ms",
-            cal.camera_id,
-            None,
-            threshold_ms,
-            0,
-            {"reason": "unobservable", "why": "fewer than two robot states"},
-        )
-    inside = (ts - search_s >= robot.times_s[0]) & (ts + search_s <= robot.times_s[-1])
-    ts, p_tags = ts[inside], p_tags[inside]
-    if ts.size < min_frames:
-        return make_metric(
-            "temporal_offset_ms",
-            cal.camera_id,
-            None,
-            threshold_ms,
-            int(ts.size),
-            {"reason": "unobservable", "why": f"{ts.size} usable frames, need {min_frames}"},
-        )
-    h = 0.005
-    v = (
-        _fk_positions(cal, robot, np.clip(ts + h, robot.times_s[0], robot.times_s[-1]))
-        - _fk_positions(cal, robot, np.clip(ts - h, robot.times_s[0], robot.times_s[-1]))
-    ) / (2 * h)
-    speed = float(np.median(np.linalg.norm(v, axis=1)))
-    if speed < min_speed_m_s:
-        return make_metric(
-            "temporal_offset_ms",
-            cal.camera_id,
-            None,
-            threshold_ms,
-            int(ts.size),
-            {
-                "reason": "unobservable",
-                "median_speed_m_s": round(speed, 5),
-                "min_speed_m_s": min_speed_m_s,
-            },
-        )
-
-    def cost(dt: float) -> float:
-        r = p_tags - _fk_positions(cal, robot, ts + dt)  # (M, 3)
-        r = r - np.mean(r, axis=0)
-        # Huber-like robustness: a rare wrong tag pose must not drag the alignment.
-        a = np.sqrt(np.sum(r**2, axis=1))
-        c = 0.003
-        return float(np.sum(np.where(a < c, 0.5 * a**2, c * (a - 0.5 * c))))
-
-    grid = np.arange(-search_s, search_s + 0.5 * grid_step_s, grid_step_s)
-    costs = np.array([cost(float(g)) for g in grid])
-    i = int(np.argmin(costs))
-    lo = float(grid[max(i - 1, 0)])
-    hi = float(grid[min(i + 1, grid.size - 1)])
-    res = minimize_scalar(cost, bounds=(lo, hi), method="bounded", options={"xatol": 1e-5})
-    dt = float(res.x)
-    at_edge = i in (0, grid.size - 1)
-    return make_metric(
-        "temporal_offset_ms",
+    track = (robot.T_base_ee @ cal.T_parent_camera)[:, :3, 3]  # (N, 3) camera centre by FK
+    return align_clock(
         cal.camera_id,
-        1000.0 * dt,
-        threshold_ms,
-        int(ts.size),
-        {
-            "median_speed_m_s": round(speed, 5),
-            "search_ms": 1000.0 * search_s,
-            "at_search_edge": at_edge,
-        },
+        ts,
+        p_tags,
+        robot.times_s,
+        track,
+        threshold_ms=threshold_ms,
+        search_s=search_s,
+        grid_step_s=grid_step_s,
+        min_speed_m_s=min_speed_m_s,
+        min_frames=min_frames,
     )

@@ -155,7 +155,7 @@ def fixed_episode(sc: Scene, n_frames: int, seed: int, t0_s: float = 0.0) -> lis
     return [detect_frame(sc, "fixed", np.eye(4), t0_s + 0.2 * k, rng, cal) for k in range(n_frames)]
 
 
-def ee_path(speed_m_s: float) -> Callable[[Array], Array]:
+def ee_path(speed_m_s: float, height_m: float = 0.45) -> Callable[[Array], Array]:
     """T_base_ee(t) (N, 4, 4): the ee, pointing down 0.45 m over the tags, on a circle of
     radius 0.06 m at ``speed_m_s`` with a slow yaw, so position and rotation both change."""
     radius = 0.06
@@ -167,7 +167,7 @@ def ee_path(speed_m_s: float) -> Callable[[Array], Array]:
         for i, ti in enumerate(t):
             yaw = 0.15 * np.sin(0.7 * ti) if speed_m_s > 0 else 0.0
             out[i, :3, :3] = rvec_to_R([0, 0, yaw]) @ R_BASE_EE_DOWN
-            circle = np.array([radius * np.cos(w * ti) - 0.05, radius * np.sin(w * ti), 0.45])
+            circle = np.array([radius * np.cos(w * ti) - 0.05, radius * np.sin(w * ti), height_m])
             out[i, :3, 3] = TAG_CENTRE + circle
         return out
 
@@ -175,14 +175,24 @@ def ee_path(speed_m_s: float) -> Callable[[Array], Array]:
 
 
 def wrist_episode(
-    sc: Scene, times_s: Array, seed: int, speed_m_s: float, state_hz: float = 200.0
+    sc: Scene,
+    times_s: Array,
+    seed: int,
+    speed_m_s: float,
+    state_hz: float = 200.0,
+    *,
+    camera_id: str = "wrist",
+    height_m: float = 0.45,
+    sizes: dict[int, float] | None = None,
 ) -> tuple[list[FrameTags], RobotTrajectory]:
-    """Frames exposed at robot times ``times_s`` (stamped by the camera's clock) and FK states."""
-    path = ee_path(speed_m_s)
+    """Frames of ``camera_id`` exposed at robot times ``times_s`` (stamped by the camera's
+    clock) while the ee moves on :func:`ee_path`, and the FK states."""
+    path = ee_path(speed_m_s, height_m)
     rng = np.random.default_rng(seed)
-    cal = calibration("wrist")
+    cal = calibration(camera_id)
     frames = [
-        detect_frame(sc, "wrist", path(np.array([t]))[0], float(t), rng, cal) for t in times_s
+        detect_frame(sc, camera_id, path(np.array([t]))[0], float(t), rng, cal, sizes)
+        for t in times_s
     ]
     ts = np.arange(times_s[0] - 0.3, times_s[-1] + 0.3, 1.0 / state_hz)
     return frames, RobotTrajectory(times_s=ts, T_base_ee=path(ts))

@@ -18,6 +18,7 @@ from monitoring_rig import (
     fixed_episode,
     scene,
     tags,
+    wrist_episode,
 )
 
 from service.calibration.model import TagReference
@@ -26,10 +27,11 @@ from service.monitoring import (
     RobotTrajectory,
     camera_motion,
     ee_projection,
+    ee_tag_temporal_offset,
     establish_camera_references,
     fixed_tag_drift,
 )
-from service.sim.perturb import bump_camera
+from service.sim.perturb import ClockOffset, bump_camera
 
 THRESHOLD_MM = 2.0  # the seed's 2 mm rule
 SHIFT_M = 0.0025
@@ -150,3 +152,28 @@ def test_ee_projection_px_is_small_until_the_camera_moves() -> None:
     # 3 mm at ~0.6 m with fx 700 px is about 3.5 px
     assert moved.value is not None and moved.value > 2.0 and moved.flagged
     assert len(tags()) == len(TAG_IDS)
+
+
+def test_fixed_camera_clock_offset_from_the_moving_ee_tag() -> None:
+    sizes = {**dict.fromkeys(TAG_IDS, TAG_SIZE_M), EE_TAG_ID: EE_TAG_SIZE_M}
+    clock = ClockOffset(camera_id="fixed", start_s=-100.0, offset_s=0.015)
+    times = np.arange(0.0, 1.4, 1 / 15)
+    frames, robot = wrist_episode(
+        scene([clock], ee_tag=True),
+        times,
+        seed=11,
+        speed_m_s=0.3,
+        camera_id="fixed",
+        height_m=0.2,
+        sizes=sizes,
+    )
+    m = ee_tag_temporal_offset(
+        calibration("fixed"),
+        frames,
+        robot,
+        ee_tag_id=EE_TAG_ID,
+        T_ee_tag=T_EE_TAG,
+        threshold_ms=5.0,
+    )
+    assert m.n_samples >= 15
+    assert m.value == pytest.approx(15.0, abs=1.0) and m.flagged

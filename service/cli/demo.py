@@ -24,11 +24,12 @@ def demo(
     config: Path = typer.Option(EXAMPLE, "--config", help="The rig configuration to demo."),
 ) -> None:
     """Start Calwatch on a simulated rig with the embedded database and a sample calibration."""
-    from service.cli._daemon import settings_or_exit
+    from service.cli._daemon import settings_or_exit, setup_logging
     from service.config import nominal_cameras, nominal_tag_references
     from service.daemon import build, serve
 
     settings = settings_or_exit(config)
+    setup_logging()
     if not settings.rigs:
         fail(f"{config} describes no rig to demo")
     workdir.mkdir(parents=True, exist_ok=True)
@@ -66,7 +67,4 @@ def demo(
     if no_serve:
         daemon.close()
         return
-    from service.cli._daemon import setup_logging
-
-    setup_logging()
     serve(daemon, host=host, port=port)

@@ -226,10 +226,14 @@ def _project_with_jacobian(
     """Projection (N, 2), d/d intrinsics (2N, P) in PARAM_NAMES order, d/d (rvec, tvec) (2N, 6)."""
     if model == "fisheye":
         px, J = cv2.fisheye.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, K, dist.reshape(1, 4))
-        Jf: Array = np.asarray(J, dtype=np.float64)  # (2N, 15): f(2), c(2), k(4), rvec(3), tvec(3), alpha
+        Jf: Array = np.asarray(
+            J, dtype=np.float64
+        )  # (2N, 15): f(2), c(2), k(4), rvec(3), tvec(3), alpha
         return np.asarray(px, dtype=np.float64).reshape(-1, 2), Jf[:, :8], Jf[:, 8:14]
     px, J = cv2.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, K, dist)
-    Jp: Array = np.asarray(J, dtype=np.float64)  # (2N, 10 + n): rvec(3), tvec(3), f(2), c(2), dist(n)
+    Jp: Array = np.asarray(
+        J, dtype=np.float64
+    )  # (2N, 10 + n): rvec(3), tvec(3), f(2), c(2), dist(n)
     n = len(PARAM_NAMES[model])
     return np.asarray(px, dtype=np.float64).reshape(-1, 2), Jp[:, 6 : 6 + n], Jp[:, :6]
 
@@ -270,9 +274,10 @@ def _fit(model: ModelName, obj: list[Array], img: list[Array], size: tuple[int, 
     return _Fit(K=K, dist=dist, rvecs=rvecs, tvecs=tvecs, residuals=residuals, std=std)
 
 
-def _coverage(
-    corners: Sequence[Array], size: tuple[int, int], distances_m: Array, grid: tuple[int, int]
-) -> Coverage:
+def coverage_counts(
+    corners: Sequence[Array], size: tuple[int, int], grid: tuple[int, int]
+) -> NDArray[np.int64]:
+    """(rows, cols) corners per cell of a ``grid`` = (cols, rows) over an image of ``size``."""
     cols, rows = grid
     w, h = size
     counts = np.zeros((rows, cols), dtype=np.int64)
@@ -280,6 +285,14 @@ def _coverage(
         ci = np.clip(((c[:, 0] + 0.5) / w * cols).astype(int), 0, cols - 1)
         ri = np.clip(((c[:, 1] + 0.5) / h * rows).astype(int), 0, rows - 1)
         np.add.at(counts, (ri, ci), 1)
+    return counts
+
+
+def _coverage(
+    corners: Sequence[Array], size: tuple[int, int], distances_m: Array, grid: tuple[int, int]
+) -> Coverage:
+    cols, rows = grid
+    counts = coverage_counts(corners, size, grid)
     r0, r1 = (rows - 1) // 2, rows // 2
     c0, c1 = (cols - 1) // 2, cols // 2
     centre = counts[r0 : r1 + 1, c0 : c1 + 1]

@@ -33,6 +33,9 @@ def _register() -> None:
     from service.cli import token
 
     app.add_typer(token.app, name="token")
+    from service.cli import calibrate
+
+    app.add_typer(calibrate.app, name="calibrate")
     from service.cli import demo
 
     app.command("demo")(demo.demo)

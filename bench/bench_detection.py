@@ -16,7 +16,8 @@ Detectors, each on every frame:
   -0.5 px (raw corners would add the 0.5 px offset to every figure).
 Figures: median time per frame (ms), recall (tags decoded within 4 px of the truth / tags
 fully in view), median and p95 corner error (px), median translation error of each tag's
-IPPE_SQUARE pose (mm; 60 mm tags at about 1 m), all through the same PnP.
+IPPE_SQUARE pose (mm; 60 mm tags at about 1 m), all through the same PnP; and the pose noise
+(3-D RMS scatter over noise seeds) of one 60 mm tag at 1 m.
 Real photos: of the 47 reference tags in ``shared/data/real/apriltag_nasa_swarmathon``, how
 many each detector finds (a detection whose four corners all lie within 1 px of a reference's).
 Timings share a 2-core machine with other work: read them as ratios from one run.
@@ -215,6 +216,43 @@ def _nasa(detectors: dict[str, Callable[[np.ndarray], list[np.ndarray]]]) -> lis
     return rows
 
 
+def _pose_noise(n: int) -> list[dict[str, Any]]:
+    """Repeatability: one 60 mm tag at 1.0 m (tilted 30 degrees), ``n`` noise seeds."""
+    cam = _camera()
+    T = make_T(rvec_to_R([np.pi, 0, 0]) @ rvec_to_R([0.52, 0.1, 0.4]), [0.05, -0.03, 1.0])
+    tag = SimTag(tag_id=5, size_m=SIZE_M, parent="base", T_parent_tag=T)
+    sc = Scene(
+        cameras=(SimCamera(camera_id="c", model=cam, parent="base", T_parent_camera=np.eye(4)),),
+        tags=(tag,),
+        table_z_m=None,
+    )
+    expected = {5: expected_corners_px(cam, T, SIZE_M)}
+    pupil = _pupil(2.0)
+    ts: dict[str, list[np.ndarray]] = {"calwatch_roi": [], "pupil_d2": []}
+    for seed in range(n):
+        img = render_frame(sc, "c", np.eye(4), 0.0, np.random.default_rng(seed))
+        for d in detect_tags(img, cam, size_m=SIZE_M, expected_px=expected):
+            ts["calwatch_roi"].append(d.T_cam_tag[:3, 3])
+        c = pupil(img).get(5)
+        pose = None if c is None else tag_pose(c, SIZE_M, cam)
+        if pose is not None:
+            ts["pupil_d2"].append(pose[0][:3, 3])
+    rows = []
+    for name, t in ts.items():
+        a = np.asarray(t)
+        rms = 1000 * float(np.sqrt(np.mean(np.sum((a - a.mean(axis=0)) ** 2, axis=1))))
+        rows.append(
+            {
+                "benchmark": "detection",
+                "metric": f"{name}_pose_noise_rms",
+                "value": rms,
+                "unit": "mm",
+                "note": f"60 mm tag at 1 m, {len(a)} noise seeds, 3-D RMS about the mean; target <= 0.5",
+            }
+        )
+    return rows
+
+
 def run(quick: bool = False) -> list[dict[str, Any]]:
     cam = _camera()
     n = 6 if quick else 30
@@ -266,6 +304,7 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
                     )
         rows += _rows(name, times, errs, t_err, found, total)
 
+    rows += _pose_noise(8 if quick else 40)
     nasa_cfg = DetectorConfig(quad_decimate=1.0, refine_edges=False)
     pupil_nasa = pupil_apriltags.Detector(families="tag36h11", quad_decimate=1.0, refine_edges=0)
     aruco_nasa = _aruco(cv2.aruco.CORNER_REFINE_APRILTAG)  # as the data set's README measured

@@ -233,3 +233,19 @@ def test_nasa_swarmathon_photos_find_46_of_47_reference_tags() -> None:
             )
     assert total == 47
     assert found >= 46
+
+
+def test_threads_detect_independently() -> None:
+    """The detection pool runs detect_tags from several threads: each gets its own detector."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    cam = camera()
+    scenes = [tag_scene(cam, 80 + k) for k in range(4)]
+    images = [render(sc, k) for k, sc in enumerate(scenes)]
+    serial = [detect_tags(img, cam, size_m=SIZE_M) for img in images]
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        parallel = list(pool.map(lambda img: detect_tags(img, cam, size_m=SIZE_M), images * 2))
+    for got, want in zip(parallel, serial * 2, strict=True):
+        assert [d.tag_id for d in got] == [d.tag_id for d in want]
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_array_equal(g.corners_px, w.corners_px)

@@ -1,17 +1,23 @@
 """Fixed-AprilTag detection and tag poses, in OpenCV's pixel and tag conventions.
 
-The detector is AprilTag 3 (pupil-apriltags), chosen by measurement (bench/bench_detection.py):
-after removing its +0.5 px pixel-centre offset (AprilTag puts the centre of the top-left pixel at
-(0.5, 0.5), OpenCV at (0, 0); AprilRobotics/apriltag#121) its corners are about 5x more accurate
-than OpenCV's ArucoDetector with sub-pixel refinement, whose corners sit inside the black square
-and bias depth by several millimetres at 1 m. Its cost (about 0.05 us per pixel at
-``quad_decimate`` 2) is paid only on small regions for fixed cameras: given where each tag should
-appear, the detector runs on padded crops around those places first and on the whole frame only
-for tags it did not find there.
+Chosen by measurement (bench/bench_detection.py, 1280x720 renders, 60 mm tags at 1 m):
+- decoding by AprilTag 3 (pupil-apriltags, ``quad_decimate`` 2): full recall, no false
+  positives, and the small tags of the NASA photos that OpenCV's ArucoDetector misses. Its
+  corners carry AprilTag's +0.5 px pixel-centre offset (it puts the centre of the top-left
+  pixel at (0.5, 0.5), OpenCV at (0, 0); AprilRobotics/apriltag#121), removed here.
+- then an edge-line refinement of our own (:func:`refine_corners`): lines fitted to each edge's
+  sub-pixel profile crossings, in undistorted coordinates, intersected. About 0.02-0.04 px
+  median corner error against ~0.06 px for AprilTag's corners and 0.34 px for ArucoDetector
+  with sub-pixel refinement (whose corners sit inside the black square and bias depth by
+  several millimetres at 1 m).
+- AprilTag's cost (about 0.05 us per pixel at decimate 2) is paid on small regions for fixed
+  cameras: given where each tag should appear, the detector runs on padded crops around those
+  places first, and on the whole frame only for tags it did not find there.
 
 Poses come from ``cv2.solvePnP(SOLVEPNP_IPPE_SQUARE)`` on corners undistorted through the camera
 model (``CameraModel.normalize``) with an identity camera matrix, so pinhole, rational and fisheye
-lenses all go through the same solver.
+lenses all go through the same solver. One AprilTag detector is kept per thread and config (the
+C detector is not re-entrant), so a thread pool can call :func:`detect_tags` concurrently.
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import numpy as np
 import pupil_apriltags
 from numpy.typing import NDArray
 
+from service.errors import InvalidImage
 from service.geometry import T_from_rvec_tvec, transform_points
 from service.vision.camera import CameraModel
 from service.vision.targets import APRILTAG_FAMILIES, tag_corners_tag
@@ -48,8 +55,8 @@ _MIN_EDGE_CONTRAST = 10.0  # grey levels between the black border and the quiet 
 _MAX_REFINE_MOVE_PX = 1.5  # a refinement that moves a corner further failed
 
 
-class TagDetectionFailed(ValueError):
-    """The image cannot go through the detector (wrong type or shape)."""
+class TagDetectionFailed(InvalidImage):
+    """The image cannot go through the detector (wrong type, shape or size for the camera)."""
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -157,7 +164,10 @@ def _detector(cfg: DetectorConfig) -> pupil_apriltags.Detector:
 
 
 def to_gray_u8(image: NDArray[np.generic]) -> NDArray[np.uint8]:
-    """Gray uint8 from gray/BGR/BGRA, 8- or 16-bit. Raises TagDetectionFailed otherwise."""
+    """Gray uint8 from gray/BGR/BGRA, 8- or 16-bit. Raises TagDetectionFailed otherwise.
+
+    16-bit images are shifted right just enough for their brightest pixel to fit in 8 bits.
+    """
     img = np.asarray(image)
     if img.ndim == 3 and img.shape[2] in (3, 4):
         code = cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
@@ -169,7 +179,10 @@ def to_gray_u8(image: NDArray[np.generic]) -> NDArray[np.uint8]:
             f"expected a gray or colour image of at least 8x8 px, got shape {img.shape}"
         )
     if img.dtype == np.uint16:
-        img = (img >> 8).astype(np.uint8)
+        # Keep the top 8 significant bits of what the sensor uses (12-bit data in 16-bit
+        # containers is common): a linear scaling, which is all the detector needs.
+        shift = max(int(img.max()).bit_length() - 8, 0)
+        img = (img >> shift).astype(np.uint8)
     elif img.dtype != np.uint8:
         raise TagDetectionFailed(f"expected an 8- or 16-bit image, got {img.dtype}")
     return np.ascontiguousarray(img)

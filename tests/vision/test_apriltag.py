@@ -249,3 +249,13 @@ def test_threads_detect_independently() -> None:
         assert [d.tag_id for d in got] == [d.tag_id for d in want]
         for g, w in zip(got, want, strict=True):
             np.testing.assert_array_equal(g.corners_px, w.corners_px)
+
+
+def test_12_bit_data_in_16_bit_images_is_scaled_not_darkened() -> None:
+    cam = camera()
+    sc = tag_scene(cam, 90)
+    gray = render(sc, 5)
+    ref = detect_tags(gray, cam, size_m=SIZE_M)
+    twelve = gray.astype(np.uint16) << 4  # values up to 4080
+    assert [d.tag_id for d in detect_tags(twelve, cam, size_m=SIZE_M)] == [d.tag_id for d in ref]
+    assert to_gray_u8(twelve).max() == gray.max()

@@ -1,9 +1,10 @@
 """Every pixel's viewing ray, computed once per camera model through its distortion.
 
 A ray is stored as undistorted normalised coordinates (x/z, y/z): the ray through pixel centre
-(u, v) is (x, y, 1) in the camera frame. The inversion is ``CameraModel.normalize`` (OpenCV's
-iterative undistortion), checked by projecting every ray back: pixels whose round trip misses
-by more than ``MAX_ROUNDTRIP_PX`` (strong distortion at the image corners, fisheye rays beyond
+(u, v) is (x, y, 1) in the camera frame. The inversion starts from OpenCV's iterative
+undistortion and is polished by Newton steps on the forward model until every ray projects
+back onto its pixel centre within 1e-9 px; pixels whose round trip still misses by more than
+``MAX_ROUNDTRIP_PX`` (a lens model that folds over at the image corners, fisheye rays beyond
 90 degrees) are marked invalid and render as background.
 """
 
@@ -61,13 +62,37 @@ def _sample_grid(model: CameraModel, s: int) -> tuple[Array, Array]:
     return np.meshgrid(u, v)  # each (H*s, W*s)
 
 
+def project_normalized(model: CameraModel, xy: Array) -> Array:
+    """(N, 2) undistorted normalised rays -> (N, 2) pixels: OpenCV's distortion models in
+    plain numpy (``cv2.projectPoints`` always computes Jacobians, ~10x slower for a full
+    image). Must equal ``model.project`` to ~1e-9 px (tested)."""
+    x, y = xy[:, 0], xy[:, 1]
+    d = model.dist
+    if model.model == "fisheye":
+        r = np.hypot(x, y)
+        th = np.arctan(r)
+        t2 = th * th
+        thd = th * (1 + t2 * (d[0] + t2 * (d[1] + t2 * (d[2] + t2 * d[3]))))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            s = np.where(r > 1e-12, thd / r, 1.0)
+        xd, yd = x * s, y * s
+    else:
+        k1, k2, p1, p2, k3 = d[:5]
+        k4, k5, k6 = d[5:8] if model.model == "rational" else (0.0, 0.0, 0.0)
+        r2 = x * x + y * y
+        radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    K = model.K
+    return np.column_stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]])
+
+
 def _newton_step(model: CameraModel, xy: Array, px: Array) -> tuple[Array, Array]:
     """One Newton step of project(x, y, 1) = px; returns the new rays and their errors."""
     h = 1e-6
-    one = np.ones((len(xy), 1))
-    f0 = model.project(np.column_stack([xy, one]))
-    fx = model.project(np.column_stack([xy + np.array([h, 0.0]), one]))
-    fy = model.project(np.column_stack([xy + np.array([0.0, h]), one]))
+    f0 = project_normalized(model, xy)
+    fx = project_normalized(model, xy + np.array([h, 0.0]))
+    fy = project_normalized(model, xy + np.array([0.0, h]))
     J = np.stack([(fx - f0) / h, (fy - f0) / h], axis=2)  # (N, 2, 2): d px / d (x, y)
     r = px - f0
     det = J[:, 0, 0] * J[:, 1, 1] - J[:, 0, 1] * J[:, 1, 0]
@@ -75,7 +100,7 @@ def _newton_step(model: CameraModel, xy: Array, px: Array) -> tuple[Array, Array
         dx = (J[:, 1, 1] * r[:, 0] - J[:, 0, 1] * r[:, 1]) / det
         dy = (-J[:, 1, 0] * r[:, 0] + J[:, 0, 0] * r[:, 1]) / det
     new = xy + np.column_stack([dx, dy])
-    err = np.linalg.norm(model.project(np.column_stack([new, one])) - px, axis=1)
+    err = np.linalg.norm(project_normalized(model, new) - px, axis=1)
     old = np.linalg.norm(r, axis=1)
     keep = ~(err < old)  # a step that does not help leaves the ray as it was
     new[keep] = xy[keep]
@@ -83,19 +108,28 @@ def _newton_step(model: CameraModel, xy: Array, px: Array) -> tuple[Array, Array
     return new, err
 
 
+def _initial_rays(model: CameraModel, px: Array) -> Array:
+    """A few iterations of OpenCV's undistortion: the starting point of the Newton polish."""
+    pts = px.reshape(-1, 1, 2)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 10, 1e-9)
+    if model.model == "fisheye":
+        n = cv2.fisheye.undistortPoints(pts, model.K, model.dist.reshape(1, 4), criteria=crit)
+    else:
+        n = cv2.undistortPoints(pts, model.K, model.dist, None, None, None, crit)
+    return np.asarray(n, dtype=np.float64).reshape(-1, 2)
+
+
 def _compute(model: CameraModel, s: int) -> RayMap:
     uu, vv = _sample_grid(model, s)
     px = np.column_stack([uu.ravel(), vv.ravel()])
-    xy = model.normalize(px)  # (N, 2)
+    xy = _initial_rays(model, px)  # (N, 2)
     ok = np.all(np.isfinite(xy), axis=1)
-    back = np.full_like(px, np.nan)
-    pts = np.column_stack([xy, np.ones(len(xy))])
-    back[ok] = model.project(pts[ok])
-    err = np.linalg.norm(back - px, axis=1)
+    err = np.full(len(px), np.inf)
+    err[ok] = np.linalg.norm(project_normalized(model, xy[ok]) - px[ok], axis=1)
     # OpenCV's fixed-point undistortion converges slowly where distortion is strong: polish
-    # those rays with Newton steps on project(x, y) = px (numerical 2x2 Jacobian).
+    # the rays with Newton steps on project(x, y) = px (numerical 2x2 Jacobian).
     for _ in range(8):
-        bad = np.flatnonzero(ok & ~(err <= 1e-6))
+        bad = np.flatnonzero(ok & ~(err <= 1e-9))
         if bad.size == 0:
             break
         xy[bad], err[bad] = _newton_step(model, xy[bad], px[bad])
@@ -106,12 +140,17 @@ def _compute(model: CameraModel, s: int) -> RayMap:
         good &= np.hypot(xy[:, 0], xy[:, 1]) < 50.0
     xy[~good] = 0.0
     shape = (model.height * s, model.width * s)
-    lo, hi = xy.min(axis=0), xy.max(axis=0)
+    xy32 = xy.astype(np.float32)
+    # what the renderer uses is the float32 ray: report its round trip (~1e-4 px at f ~ 1000)
+    err32 = np.linalg.norm(
+        project_normalized(model, xy32[good].astype(np.float64)) - px[good], axis=1
+    )
+    lo, hi = xy32.min(axis=0), xy32.max(axis=0)
     return RayMap(
         xy_bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
-        xy=np.ascontiguousarray(xy.reshape(*shape, 2).astype(np.float32)),
+        xy=np.ascontiguousarray(xy32.reshape(*shape, 2)),
         valid=None if bool(np.all(good)) else good.reshape(shape),
-        max_roundtrip_px=float(err[good].max()) if np.any(good) else float("inf"),
+        max_roundtrip_px=float(err32.max()) if err32.size else float("inf"),
         supersample=s,
     )
 

@@ -1,14 +1,18 @@
 """Named simulated rigs: ``tabletop`` and ``head-stereo``, and their ground-truth document.
 
-The tabletop rig mirrors API.md's example configuration (rig ``arm-1``): a 1280x720 pinhole
-wrist camera, a 1280x720 rational overhead camera, the 8x6 board of 34.5 mm squares with
-26 mm DICT_6X6_250 markers, tag36h11 tags 0-3 of 60 mm and an end-effector tag 20 of 40 mm;
-a third, fisheye side camera makes the three camera models of API.md all present. Every value
-of the rigs lives in this module.
+The tabletop rig is rig ``arm-1`` of ``config/example.yaml`` (a test keeps the two equal):
+camera ids, resolutions, models and nominal mountings (hfov, T_parent_camera), the 8x6 board of
+34.5 mm squares with 26 mm DICT_6X6_250 markers, tag36h11 tags 0-3 of 60 mm at their nominal
+places and the 40 mm end-effector tag 20. The configuration gives no board position: the board
+lies face up at the table centre, under the recalibration ring. The *true* cameras differ from
+the nominal ones the way real ones do (distortion, an off-centre principal point, fy != fx);
+``tabletop(ideal=True)`` renders exactly the nominal numbers instead. Every value of the rigs
+lives in this module.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -16,15 +20,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from service.geometry import make_T, rvec_to_R
+from service.geometry import T_from_quat_xyzw, make_T, rvec_to_R
 from service.sim.scene import Imaging, Scene, SimBoard, SimCamera, SimTag
 from service.sim.trajectory import Trajectory, look_at, recording_motion
-from service.vision.camera import CameraModel
+from service.vision.camera import CameraModel, ModelName
 from service.vision.targets import CharucoSpec
 
 Array = NDArray[np.float64]
 
-#: API.md's example board (config key names in ``truth.json``).
+#: The example rig's board (config key names in ``truth.json``).
 TABLETOP_BOARD = CharucoSpec(
     squares_x=8,
     squares_y=6,
@@ -39,60 +43,133 @@ EE_TAG_ID, EE_TAG_SIZE_M = 20, 0.040
 FRAME_RATE_HZ = 10.0
 
 
-def _K(f: float, w: int, h: int) -> Array:
-    return np.array(
-        [[f, 0.0, (w - 1) / 2 + 3.2], [0.0, f * 1.0005, (h - 1) / 2 - 2.1], [0.0, 0.0, 1.0]]
+def _quat_pose(t: list[float], q_xyzw: list[float]) -> Array:
+    return T_from_quat_xyzw(np.array(t), np.array(q_xyzw))
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class NominalCamera:
+    """A camera of config/example.yaml: what the drawings say."""
+
+    camera_id: str
+    parent: str
+    width: int
+    height: int
+    model: ModelName
+    hfov_deg: float
+    T_parent_camera: Array
+
+
+#: rig arm-1 of config/example.yaml
+TABLETOP_CAMERAS = (
+    NominalCamera(
+        camera_id="wrist",
+        parent="ee",
+        width=1280,
+        height=720,
+        model="pinhole",
+        hfov_deg=87.0,
+        T_parent_camera=_quat_pose([0.0, 0.065, 0.035], [0.130526, 0.0, 0.0, 0.991445]),
+    ),
+    NominalCamera(
+        camera_id="overhead",
+        parent="base",
+        width=1920,
+        height=1080,
+        model="rational",
+        hfov_deg=70.0,
+        T_parent_camera=_quat_pose([0.55, 0.0, 1.25], [0.707107, 0.707107, 0.0, 0.0]),
+    ),
+    NominalCamera(
+        camera_id="side",
+        parent="base",
+        width=1280,
+        height=800,
+        model="pinhole",
+        hfov_deg=65.0,
+        T_parent_camera=_quat_pose([0.55, -0.95, 0.55], [-0.856080, 0.0, 0.0, 0.516843]),
+    ),
+)
+T_BASE_TAGS = {
+    0: _quat_pose([0.35, -0.25, 0.0], [0.0, 0.0, 0.0, 1.0]),
+    1: _quat_pose([0.75, -0.25, 0.0], [0.0, 0.0, 0.0, 1.0]),
+    2: _quat_pose([0.75, 0.25, 0.0], [0.0, 0.0, 0.0, 1.0]),
+    3: _quat_pose([0.35, 0.25, 0.0], [0.0, 0.0, 0.0, 1.0]),
+}
+#: The end-effector tag on the gripper's side plate, seen by the fixed cameras.
+T_EE_TAG = _quat_pose([0.0, -0.05, 0.06], [0.0, 0.707107, 0.0, 0.707107])
+R_TOOL_DOWN = rvec_to_R([np.pi, 0.0, 0.0])  # ee z (the tool axis) pointing down at the table
+#: Centre of the recalibration ring of config/example.yaml: the recording motion's home.
+T_BASE_HOME = make_T(R_TOOL_DOWN, [0.55, 0.0, 0.42])
+#: Board lying face up at the table centre: its z (into the print) points down, x along base x.
+_W, _H = TABLETOP_BOARD.size_m()
+T_BASE_BOARD = make_T(R_TOOL_DOWN, [0.55 - _W / 2, _H / 2, 0.0])
+T_EE_WRIST = TABLETOP_CAMERAS[0].T_parent_camera
+T_BASE_OVERHEAD = TABLETOP_CAMERAS[1].T_parent_camera
+T_BASE_SIDE = TABLETOP_CAMERAS[2].T_parent_camera
+
+#: How the true lenses differ from the nominal ones: distortion per camera (OpenCV order),
+#: principal point offset (px) and fy / fx.
+TRUE_DISTORTION: dict[str, list[float]] = {
+    "wrist": [-0.11, 0.075, 0.0004, -0.0003, -0.018],
+    "overhead": [2.0, 0.8, 0.0003, 0.0002, 0.03, 2.3, 1.3, 0.2],
+    "side": [-0.09, 0.06, -0.0002, 0.0003, -0.012],
+}
+_PP_OFFSET_PX = (3.2, -2.1)
+_FY_OVER_FX = 1.0005
+
+
+def camera_model(
+    model: ModelName,
+    width: int = 1280,
+    height: int = 720,
+    hfov_deg: float | None = None,
+    dist: list[float] | None = None,
+    *,
+    ideal: bool = False,
+) -> CameraModel:
+    """A realistic camera: focal from ``hfov_deg`` (default 70, fisheye 120), principal point a
+    few pixels off centre, the given (or a typical) distortion. ``ideal``: centred, no
+    distortion, fx = fy (what config's nominal intrinsics are)."""
+    typical = {
+        "pinhole": [-0.11, 0.075, 0.0004, -0.0003, -0.018],
+        "rational": [2.0, 0.8, 0.0003, 0.0002, 0.03, 2.3, 1.3, 0.2],
+        "fisheye": [0.04, -0.012, 0.003, -0.0008],
+    }
+    fov = math.radians(
+        hfov_deg if hfov_deg is not None else (120.0 if model == "fisheye" else 70.0)
     )
+    # equidistant fisheye: r = f * theta; the others: r = f * tan(theta) (ignoring distortion)
+    f = (width / 2) / (fov / 2) if model == "fisheye" else (width / 2) / math.tan(fov / 2)
+    cx, cy = (width - 1) / 2, (height - 1) / 2
+    if ideal:
+        K = np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+        d = np.zeros(len(typical[model]))
+    else:
+        K = np.array(
+            [
+                [f, 0.0, cx + _PP_OFFSET_PX[0]],
+                [0.0, f * _FY_OVER_FX, cy + _PP_OFFSET_PX[1]],
+                [0.0, 0.0, 1.0],
+            ]
+        )
+        d = np.array(dist if dist is not None else typical[model], dtype=np.float64)
+    return CameraModel(model=model, width=width, height=height, K=K, dist=d)
 
 
 def wrist_model() -> CameraModel:
-    """The tabletop wrist camera: 1280x720 pinhole (plumb_bob), 69 degrees horizontal FOV."""
-    return CameraModel(
-        model="pinhole",
-        width=1280,
-        height=720,
-        K=_K(910.0, 1280, 720),
-        dist=np.array([-0.11, 0.075, 0.0004, -0.0003, -0.018]),
-    )
+    """A 1280x720 pinhole (plumb_bob) camera, 70 degrees across: the acceptance pinhole."""
+    return camera_model("pinhole")
 
 
 def overhead_model() -> CameraModel:
-    """The tabletop overhead camera: 1280x720 rational polynomial."""
-    return CameraModel(
-        model="rational",
-        width=1280,
-        height=720,
-        K=_K(880.0, 1280, 720),
-        dist=np.array([2.0, 0.8, 0.0003, 0.0002, 0.03, 2.3, 1.3, 0.2]),
-    )
+    """A 1280x720 rational-polynomial camera, 70 degrees across: the acceptance rational."""
+    return camera_model("rational")
 
 
 def side_model() -> CameraModel:
-    """The tabletop side camera: 1280x720 fisheye (equidistant), about 120 degrees across."""
-    return CameraModel(
-        model="fisheye",
-        width=1280,
-        height=720,
-        K=_K(560.0, 1280, 720),
-        dist=np.array([0.04, -0.012, 0.003, -0.0008]),
-    )
-
-
-R_TOOL_DOWN = rvec_to_R([np.pi, 0.0, 0.0])  # ee z (the tool axis) pointing down at the table
-T_EE_WRIST = make_T(rvec_to_R([np.deg2rad(-12.0), 0.0, 0.0]), [0.0, -0.065, 0.035])
-T_BASE_HOME = make_T(R_TOOL_DOWN, [0.48, 0.04, 0.42])
-#: Board lying face up on the table: its z (into the print) points down, x along base x.
-T_BASE_BOARD = make_T(R_TOOL_DOWN, [0.36, 0.10, 0.0])
-T_BASE_TAGS = {
-    0: make_T(rvec_to_R([0, 0, 0.2]), [0.28, 0.26, 0.0]),
-    1: make_T(rvec_to_R([0, 0, -0.4]), [0.74, 0.27, 0.0]),
-    2: make_T(rvec_to_R([0, 0, 1.3]), [0.76, -0.25, 0.0]),
-    3: make_T(rvec_to_R([0, 0, 2.5]), [0.27, -0.24, 0.0]),
-}
-#: The end-effector tag on top of the flange, facing up (towards the overhead camera).
-T_EE_TAG = make_T(rvec_to_R([np.pi, 0.0, 0.0]), [0.0, 0.03, -0.04])
-T_BASE_OVERHEAD = look_at([0.52, 0.02, 1.1], [0.52, 0.0, 0.0], up=[-1.0, 0.0, 0.0])
-T_BASE_SIDE = look_at([0.95, 0.45, 0.6], [0.5, 0.0, 0.05])
+    """A 1280x720 equidistant fisheye, 120 degrees across: the acceptance fisheye."""
+    return camera_model("fisheye")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
@@ -107,28 +184,30 @@ class Scenario:
     description: str
 
 
-def tabletop(seed: int = 0, duration_s: float = 60.0) -> Scenario:
-    """1 wrist + 2 fixed cameras, 4 fixed tags of 60 mm, the board on the table, an ee tag."""
-    cams = (
-        SimCamera(camera_id="wrist", model=wrist_model(), parent="ee", T_parent_camera=T_EE_WRIST),
+def tabletop(seed: int = 0, duration_s: float = 60.0, *, ideal: bool = False) -> Scenario:
+    """Rig arm-1 of config/example.yaml: wrist (pinhole), overhead (rational, 1920x1080) and
+    side (pinhole, 1280x800) cameras, 4 fixed tags of 60 mm, the board on the table and the
+    end-effector tag. ``ideal``: the cameras are exactly the nominal ones (no distortion)."""
+    cams = tuple(
         SimCamera(
-            camera_id="overhead",
-            model=overhead_model(),
-            parent="base",
-            T_parent_camera=T_BASE_OVERHEAD,
-        ),
-        SimCamera(camera_id="side", model=side_model(), parent="base", T_parent_camera=T_BASE_SIDE),
+            camera_id=c.camera_id,
+            model=camera_model(
+                c.model, c.width, c.height, c.hfov_deg, TRUE_DISTORTION[c.camera_id], ideal=ideal
+            ),
+            parent=c.parent,
+            T_parent_camera=c.T_parent_camera,
+        )
+        for c in TABLETOP_CAMERAS
     )
     fixed = [
         SimTag(tag_id=i, size_m=FIXED_TAG_SIZE_M, parent="base", T_parent_tag=T_BASE_TAGS[i])
         for i in FIXED_TAG_IDS
     ]
     ee_tag = SimTag(tag_id=EE_TAG_ID, size_m=EE_TAG_SIZE_M, parent="ee", T_parent_tag=T_EE_TAG)
-    tags = (*fixed, ee_tag)
     scene = Scene(
         cameras=cams,
         board=SimBoard(spec=TABLETOP_BOARD, parent="base", T_parent_board=T_BASE_BOARD),
-        tags=tags,
+        tags=(*fixed, ee_tag),
         imaging=Imaging(exposure_s=0.004),
         table_z_m=0.0,
         texture_seed=seed,
@@ -146,7 +225,7 @@ def tabletop(seed: int = 0, duration_s: float = 60.0) -> Scenario:
         trajectory=traj,
         frame_rate_hz=FRAME_RATE_HZ,
         has_robot=True,
-        description="arm on a table: wrist (pinhole), overhead (rational), side (fisheye); board, 4 tags",
+        description="rig arm-1 of config/example.yaml: wrist, overhead, side; board, 4 tags",
     )
 
 
@@ -158,20 +237,8 @@ def head_stereo(seed: int = 0, duration_s: float = 60.0) -> Scenario:
     """A humanoid-head stereo pair (right's parent is the left camera), no robot; the board is
     held by a hand ("ee" here is the hand; its poses are ground truth, not FK)."""
     w, h = TABLETOP_BOARD.size_m()
-    left = CameraModel(
-        model="pinhole",
-        width=1280,
-        height=720,
-        K=_K(900.0, 1280, 720),
-        dist=np.array([-0.09, 0.06, 0.0002, 0.0001, -0.01]),
-    )
-    right = CameraModel(
-        model="pinhole",
-        width=1280,
-        height=720,
-        K=_K(905.0, 1280, 720),
-        dist=np.array([-0.085, 0.055, -0.0002, 0.0002, -0.008]),
-    )
+    left = camera_model("pinhole", hfov_deg=70.0, dist=[-0.09, 0.06, 0.0002, 0.0001, -0.01])
+    right = camera_model("pinhole", hfov_deg=69.7, dist=[-0.085, 0.055, -0.0002, 0.0002, -0.008])
     cams = (
         SimCamera(camera_id="left", model=left, parent="base", T_parent_camera=T_BASE_HEAD_LEFT),
         SimCamera(camera_id="right", model=right, parent="left", T_parent_camera=T_LEFT_RIGHT),

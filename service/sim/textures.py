@@ -114,11 +114,18 @@ def tag_texture(family: str, tag_id: int, size_m: float) -> Texture:
 def _smooth_noise(
     rng: np.random.Generator, shape: tuple[int, int], scales: tuple[float, ...]
 ) -> Array:
-    """Sum of Gaussian-filtered white noise at several scales (texels), normalised to [0, 1]."""
+    """Sum of Gaussian-filtered white noise at several scales (texels), normalised to [0, 1].
+
+    Coarse scales are generated at a lower resolution and upsampled (a 90-texel blur over a
+    full image would take seconds)."""
+    h, w = shape
     out = np.zeros(shape, np.float32)
-    for i, s in enumerate(scales):
-        n = rng.standard_normal(shape, dtype=np.float32)
-        out += cv2.GaussianBlur(n, (0, 0), s) * (s**0.5) / (i + 1)
+    for i, sigma in enumerate(scales):
+        f = max(1, int(sigma // 3))
+        small = rng.standard_normal((h // f + 2, w // f + 2), dtype=np.float32)
+        small = np.asarray(cv2.GaussianBlur(small, (0, 0), sigma / f), np.float32)
+        up = cv2.resize(small, ((w // f + 2) * f, (h // f + 2) * f), interpolation=cv2.INTER_LINEAR)
+        out += up[:h, :w] * np.float32(sigma**0.5 / (i + 1) / (small.std() + 1e-9))
     out -= out.min()
     out /= max(float(out.max()), 1e-9)
     return out.astype(np.float64)

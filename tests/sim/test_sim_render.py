@@ -7,6 +7,7 @@ import numpy as np
 from sim_helpers import board_scene, board_views
 
 from service.sim import Imaging, board_corners_px, ray_map, render_frame
+from service.sim.rays import project_normalized
 from service.sim.scenarios import TABLETOP_BOARD
 from service.vision.camera import CameraModel
 
@@ -53,3 +54,10 @@ def test_same_seed_same_bytes_other_seed_differs() -> None:
         assert a.tobytes() == b.tobytes()
         assert a.tobytes() != c.tobytes()
         assert a.shape == ((480, 640, 3) if imaging.colour else (480, 640))
+
+
+def test_numpy_projection_matches_the_camera_model(model: CameraModel) -> None:
+    rng = np.random.default_rng(0)
+    xy = rng.uniform(-0.6, 0.6, (500, 2))
+    expected = model.project(np.column_stack([xy, np.ones(len(xy))]))
+    np.testing.assert_allclose(project_normalized(model, xy), expected, atol=1e-9)

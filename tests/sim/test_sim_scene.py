@@ -23,6 +23,7 @@ from service.sim import (
     render_radiance,
     scenario,
     slip_mount,
+    tabletop,
     tag_corners_px,
 )
 from service.sim.scenarios import T_EE_WRIST, TABLETOP_BOARD, wrist_model
@@ -186,7 +187,7 @@ def test_scenarios_see_their_targets() -> None:
         "overhead": "base",
         "side": "base",
     }
-    assert {c.model.model for c in tt.scene.cameras} == {"pinhole", "rational", "fisheye"}
+    assert {c.model.model for c in tt.scene.cameras} == {"pinhole", "rational"}
     assert len(board_corners_px(tt.scene, "wrist", T, 0.0)[0]) == TABLETOP_BOARD.n_corners
     for cam in ("overhead", "side"):
         assert set(tag_corners_px(tt.scene, cam, T, 0.0)) >= {0, 1, 2, 3}
@@ -195,3 +196,37 @@ def test_scenarios_see_their_targets() -> None:
     T = hs.trajectory.pose(0.0)
     for cam in ("left", "right"):
         assert len(board_corners_px(hs.scene, cam, T, 0.0)[0]) == TABLETOP_BOARD.n_corners
+
+
+def test_tabletop_is_the_example_config_rig() -> None:
+    """The scenario and config/example.yaml describe the same rig (ids, lenses, mounts, tags)."""
+    from pathlib import Path
+
+    from service.config.loader import load_settings
+
+    cfg = Path(__file__).resolve().parents[2] / "config" / "example.yaml"
+    rig = load_settings(cfg, {}).rigs[0]
+    ideal = tabletop(ideal=True).scene
+    for c in rig.cameras:
+        cam = ideal.camera(c.id)
+        assert (cam.model.width, cam.model.height, cam.model.model) == (c.width, c.height, c.model)
+        assert cam.parent == c.parent_frame
+        np.testing.assert_allclose(cam.model.K, c.nominal_model().K, atol=1e-9)
+        assert c.nominal is not None and c.nominal.T_parent_camera is not None
+        np.testing.assert_allclose(cam.T_parent_camera, c.nominal.T_parent_camera.T(), atol=1e-6)
+    b = rig.board
+    spec = ideal.board.spec if ideal.board is not None else None
+    assert spec is not None and (spec.squares_x, spec.squares_y, spec.dictionary) == (
+        b.squares_x,
+        b.squares_y,
+        b.dictionary,
+    )
+    assert (spec.square_length_m, spec.marker_length_m) == (b.square_length, b.marker_length)
+    assert rig.fixed_tags is not None
+    for i, pose in rig.fixed_tags.nominal.items():
+        np.testing.assert_allclose(ideal.T_base_tag(i, EYE, 0.0), pose.T(), atol=1e-6)
+        assert ideal.tag(i).size_m == rig.fixed_tags.size
+    assert rig.ee_tag is not None
+    ee = ideal.tag(rig.ee_tag.id)
+    assert ee.parent == "ee" and ee.size_m == rig.ee_tag.size
+    np.testing.assert_allclose(ee.T_parent_tag, rig.ee_tag.T_ee_tag.T(), atol=1e-6)

@@ -5,6 +5,7 @@ threshold``. The calibration is read through structural protocols, so
 ``service.calibration.model.CameraCalibration`` and ``TagReference`` go in as they are.
 """
 
+from service.monitoring.episode import EeTag, EpisodeAnalysis, Thresholds, analyze_episode
 from service.monitoring.fixed import (
     camera_motion,
     ee_projection,
@@ -44,13 +45,17 @@ from service.monitoring.wrist import (
 __all__ = [
     "UNITS",
     "CameraCalibrationLike",
+    "EeTag",
+    "EpisodeAnalysis",
     "EstablishedReference",
     "FrameTags",
     "LedRegion",
     "Metric",
     "RobotTrajectory",
     "TagReferenceLike",
+    "Thresholds",
     "align_clock",
+    "analyze_episode",
     "average_pose",
     "camera_motion",
     "camera_pose_from_tags",

@@ -99,8 +99,9 @@ T_BASE_TAGS = {
 #: The end-effector tag on the gripper's side plate, seen by the fixed cameras.
 T_EE_TAG = _quat_pose([0.0, -0.05, 0.06], [0.0, 0.707107, 0.0, 0.707107])
 R_TOOL_DOWN = rvec_to_R([np.pi, 0.0, 0.0])  # ee z (the tool axis) pointing down at the table
-#: Centre of the recalibration ring of config/example.yaml: the recording motion's home.
-T_BASE_HOME = make_T(R_TOOL_DOWN, [0.55, 0.0, 0.42])
+#: Centre of the recalibration ring of config/example.yaml, the recording motion's home; yawed
+#: so that the end-effector tag on the side plate faces the side camera.
+T_BASE_HOME = make_T(rvec_to_R([0.0, 0.0, -np.pi / 2]) @ R_TOOL_DOWN, [0.55, 0.0, 0.42])
 #: Board lying face up at the table centre: its z (into the print) points down, x along base x.
 _W, _H = TABLETOP_BOARD.size_m()
 T_BASE_BOARD = make_T(R_TOOL_DOWN, [0.55 - _W / 2, _H / 2, 0.0])

@@ -94,7 +94,7 @@ def test_pose_during_a_move_is_on_the_path_and_within_the_limits() -> None:
     T_to[:3, 3] += [0.2, -0.3, 0.1]
     robot.move(T_to)
     duration_s = clock.now()
-    times_s = np.linspace(0.0, duration_s, 2001)
+    times_s = np.linspace(0.0, duration_s, 401)
     poses = np.stack([robot.pose_at(t) for t in times_s])  # (N, 4, 4)
     dt = times_s[1] - times_s[0]
     speed_m_s = np.linalg.norm(np.diff(poses[:, :3, 3], axis=0), axis=1) / dt

@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "calibration"))
-from calib_sim import SPEC, render_setup  # noqa: E402
+from calib_sim import SPEC, render_setup
 
-from service.errors import InvalidImage  # noqa: E402
-from service.vision.charuco import (  # noqa: E402
+from service.errors import InvalidImage
+from service.vision.charuco import (
     board_pose,
     decode_image,
     detect_charuco,
     detect_frames,
 )
-from service.vision.targets import CharucoSpec  # noqa: E402
+from service.vision.targets import CharucoSpec
 
 REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real"
 TUTORIAL = REAL / "opencv_charuco_tutorial"

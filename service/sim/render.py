@@ -231,8 +231,8 @@ def _draw_sheets(canvas: Image8, sheets: list[_Sheet], model: CameraModel, ss: i
     todo: list[tuple[_Sheet, tuple[int, int, int, int], bool]] = []
     for sh in sheets:
         cam_in_sheet = invert(sh.T_cam_sheet)[:3, 3]
-        if cam_in_sheet[2] * sh.front_sign <= 0:
-            continue  # looking at the back of the sheet (or edge-on)
+        if cam_in_sheet[2] * sh.front_sign <= 1e-6:
+            continue  # looking at the back of the sheet, or edge-on (within a micrometre)
         roi, crosses = _roi(model, sh)
         if roi is not None:
             todo.append((sh, roi, crosses))

@@ -61,3 +61,25 @@ def test_numpy_projection_matches_the_camera_model(model: CameraModel) -> None:
     xy = rng.uniform(-0.6, 0.6, (500, 2))
     expected = model.project(np.column_stack([xy, np.ones(len(xy))]))
     np.testing.assert_allclose(project_normalized(model, xy), expected, atol=1e-9)
+
+
+def test_any_camera_pose_renders(model: CameraModel) -> None:
+    """Cameras behind, inside, edge-on to and touching the targets: an image, never an error."""
+    from service.sim import Scene, SimCamera, tabletop
+
+    small = model.scaled(160, 96)
+    base = tabletop().scene
+    rng = np.random.default_rng(8)
+    poses = [np.eye(4)]
+    for _ in range(25):
+        R = cv2.Rodrigues(rng.normal(size=3) * 2.0)[0]
+        t = rng.uniform([-0.2, -0.5, -0.3], [1.0, 0.5, 0.6])
+        poses.append(np.vstack([np.column_stack([R, t]), [0, 0, 0, 1]]))
+    poses.append(
+        np.vstack([np.column_stack([np.eye(3), [0.5, 0.0, 0.0]]), [0, 0, 0, 1]])
+    )  # on the board
+    for T in poses:
+        cam = SimCamera(camera_id="c", model=small, parent="base", T_parent_camera=T)
+        scene = Scene(cameras=(cam,), board=base.board, tags=base.tags, texture_seed=1)
+        img = render_frame(scene, "c", np.eye(4), 0.0, rng)
+        assert img.shape == (96, 160) and img.dtype == np.uint8

@@ -8,14 +8,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from service.geometry import (
-    T_from_rvec_tvec,
-    average_rotations,
-    invert,
-    make_T,
-    rvec_tvec_from_T,
-    transform_points,
-)
+from service.geometry import average_rotations, invert, make_T, transform_points
 from service.vision.apriltag import TagDetection
 from service.vision.camera import CameraModel
 from service.vision.targets import tag_corners_tag
@@ -69,17 +62,21 @@ def camera_pose_from_tags(
     norm = camera.normalize(img)
     if not np.all(np.isfinite(norm)):
         return T_base_cam0
-    rvec0, tvec0 = rvec_tvec_from_T(invert(T_base_cam0))
+    T_cam_base0 = invert(T_base_cam0)
+    rvec0 = cv2.Rodrigues(T_cam_base0[:3, :3])[0]  # (3, 1); cv2 is ~10x faster than scipy here
     ok, rvec, tvec = cv2.solvePnP(
         obj,
         norm.reshape(-1, 1, 2),
         np.eye(3),
         None,
-        rvec=rvec0.reshape(3, 1).copy(),
-        tvec=tvec0.reshape(3, 1).copy(),
+        rvec=rvec0.copy(),
+        tvec=T_cam_base0[:3, 3].reshape(3, 1).copy(),
         useExtrinsicGuess=True,
         flags=cv2.SOLVEPNP_ITERATIVE,
     )
     if not ok:
         return T_base_cam0
-    return invert(T_from_rvec_tvec(np.asarray(rvec).reshape(3), np.asarray(tvec).reshape(3)))
+    T_cam_base = make_T(
+        cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0], np.asarray(tvec).reshape(3)
+    )
+    return invert(T_cam_base)

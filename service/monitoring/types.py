@@ -15,6 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from service.geometry import validate_T
+from service.geometry.se3 import ORTHONORMAL_TOL
 from service.vision.apriltag import TagDetection
 from service.vision.camera import CameraModel
 
@@ -85,8 +86,15 @@ class RobotTrajectory:
             raise ValueError("times_s and T_base_ee must have the same length")
         if not np.all(np.isfinite(t)) or (t.size > 1 and not np.all(np.diff(t) > 0)):
             raise ValueError("robot state times must be finite and strictly increasing")
-        for i in range(T.shape[0]):
-            validate_T(T[i])
+        if T.shape[0]:
+            R = T[:, :3, :3]
+            ortho = np.max(np.abs(np.swapaxes(R, 1, 2) @ R - np.eye(3)), axis=(1, 2))
+            bad = ~np.all(np.isfinite(T), axis=(1, 2))
+            bad |= np.any(T[:, 3] != [0.0, 0.0, 0.0, 1.0], axis=1)
+            bad |= ~(ortho <= ORTHONORMAL_TOL) | (np.linalg.det(R) < 0)
+            if np.any(bad):
+                i = int(np.argmax(bad))
+                validate_T(T[i])  # raises GeometryError saying what is wrong with it
         object.__setattr__(self, "times_s", t)
         object.__setattr__(self, "T_base_ee", T)
 
@@ -155,6 +163,8 @@ def make_metric(
     detail: Mapping[str, Any] | None = None,
 ) -> Metric:
     """A Metric with its unit and flag filled in."""
+    if kind not in UNITS:
+        raise ValueError(f"unknown metric kind {kind!r}; known: {sorted(UNITS)}")
     return Metric(
         camera_id=camera_id,
         kind=kind,

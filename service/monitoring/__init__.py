@@ -21,7 +21,7 @@ from service.monitoring.led import (
     led_transitions,
     temporal_skews,
 )
-from service.monitoring.poses import average_pose, camera_pose_from_tags, rigid_fit
+from service.monitoring.poses import average_pose, camera_pose_from_tags
 from service.monitoring.types import (
     UNITS,
     CameraCalibrationLike,
@@ -71,7 +71,6 @@ __all__ = [
     "led_transitions",
     "make_metric",
     "observed_tag_poses",
-    "rigid_fit",
     "temporal_offset",
     "temporal_skews",
     "wrist_discrepancy",

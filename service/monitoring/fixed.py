@@ -18,7 +18,7 @@ from service.geometry import (
     rotation_angle_rad,
     transform_points,
 )
-from service.monitoring.poses import average_pose, rigid_fit
+from service.monitoring.poses import average_pose, camera_pose_from_tags
 from service.monitoring.types import (
     CameraCalibrationLike,
     EstablishedReference,
@@ -130,42 +130,38 @@ def camera_motion(
     shift_threshold_mm: float | None,
     rotation_threshold_deg: float | None,
 ) -> tuple[Metric, Metric]:
-    """``camera_shift_mm`` and ``camera_rotation_deg``: the rigid camera motion that explains
-    the tags' apparent motion.
+    """``camera_shift_mm`` and ``camera_rotation_deg``: the camera motion that best explains
+    the tag observations.
 
-    The tags' corners (their reference poses and their seen poses, in the base frame) are fitted
-    by one rigid transform M with p_seen = M p_ref. A camera that actually moved to
-    ``T_base_cam_true`` shows every tag at ``T_base_cam @ inv(T_base_cam_true) @ p_ref``, so
-    ``inv(M)`` is the camera's motion in the base frame: the shift is how far it carries the
-    camera centre, the rotation its angle. One tag is enough (four corners); more tags
-    condition the rotation better.
+    Each frame's camera pose is solved from all its tags' corners at once against this camera's
+    references (one PnP, :func:`~service.monitoring.poses.camera_pose_from_tags`); the robust
+    mean over frames, compared with the pinned ``T_base_cam``, gives how far the camera centre
+    moved and by what angle it turned. Unlike fitting the tags' 3-D positions, this uses the
+    pixels directly, so the tags' poorly measured depths are not read as camera rotation.
     """
     ref = _refs_for(cal, refs)
-    obs = {k: v for k, v in observed_tag_poses(cal, frames).items() if k in ref}
-    n = _frames_with(cal, frames, set(ref))
-    if not obs:
+    poses = [
+        T
+        for f in frames_of(frames, cal.camera_id)
+        if (T := camera_pose_from_tags(f.detections, ref, cal.intrinsics)) is not None
+    ]
+    if not poses:
         why: dict[str, Any] = {"reason": "no_reference_tags_seen"}
         return (
             make_metric("camera_shift_mm", cal.camera_id, None, shift_threshold_mm, 0, why),
             make_metric("camera_rotation_deg", cal.camera_id, None, rotation_threshold_deg, 0, why),
         )
-    # A fixed 0.1 m square in each tag frame: the same lever arm whatever the printed size.
-    size = 0.1
-    local = np.vstack([tag_corners_tag(size), [[0.0, 0.0, 0.0]]])  # (5, 3)
-    p_ref = np.concatenate([transform_points(ref[k], local) for k in sorted(obs)])
-    p_seen = np.concatenate([transform_points(obs[k][0], local) for k in sorted(obs)])
-    M = rigid_fit(p_ref, p_seen)
-    motion = invert(M)  # camera motion in the base frame
-    c = cal.T_parent_camera[:3, 3]
-    shift_mm = 1000.0 * float(np.linalg.norm(transform_points(motion, c[None])[0] - c))
-    rot_deg = float(np.degrees(rotation_angle_rad(np.eye(3), motion[:3, :3])))
-    residual_mm = 1000.0 * float(
-        np.sqrt(np.mean(np.sum((transform_points(M, p_ref) - p_seen) ** 2, axis=1)))
+    n = len(poses)
+    T_seen = average_pose(np.stack(poses))
+    T_pinned = cal.T_parent_camera
+    shift_mm = 1000.0 * float(np.linalg.norm(T_seen[:3, 3] - T_pinned[:3, 3]))
+    rot_deg = float(np.degrees(rotation_angle_rad(T_pinned[:3, :3], T_seen[:3, :3])))
+    seen_ids = sorted(
+        {d.tag_id for f in frames_of(frames, cal.camera_id) for d in f.detections} & set(ref)
     )
     detail: dict[str, Any] = {
-        "tags": sorted(obs),
-        "translation_base_mm": [round(1000.0 * float(x), 4) for x in motion[:3, 3]],
-        "fit_residual_mm": round(residual_mm, 4),
+        "tags": seen_ids,
+        "shift_base_mm": [round(1000.0 * float(x), 4) for x in T_seen[:3, 3] - T_pinned[:3, 3]],
     }
     return (
         make_metric("camera_shift_mm", cal.camera_id, shift_mm, shift_threshold_mm, n, detail),

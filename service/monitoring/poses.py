@@ -1,4 +1,4 @@
-"""Pose helpers shared by the monitors: averaging, rigid fits, multi-tag camera poses."""
+"""Pose helpers shared by the monitors: robust averaging, multi-tag camera poses."""
 
 from __future__ import annotations
 
@@ -20,20 +20,6 @@ def average_pose(Ts: ArrayLike) -> Array:
     """Robust mean of (N, 4, 4) poses: per-axis median translation, chordal mean rotation."""
     T = np.asarray(Ts, dtype=np.float64).reshape(-1, 4, 4)
     return make_T(average_rotations(T[:, :3, :3]), np.median(T[:, :3, 3], axis=0))
-
-
-def rigid_fit(p_from: ArrayLike, p_to: ArrayLike) -> Array:
-    """The rigid transform M (4, 4) minimising sum |M p_from - p_to|^2 (Kabsch), (N, 3) each."""
-    a = np.asarray(p_from, dtype=np.float64).reshape(-1, 3)
-    b = np.asarray(p_to, dtype=np.float64).reshape(-1, 3)
-    if a.shape != b.shape or a.shape[0] < 3:
-        raise ValueError("rigid_fit needs two (N, 3) point sets with N >= 3")
-    ca, cb = a.mean(axis=0), b.mean(axis=0)
-    H = (a - ca).T @ (b - cb)  # (3, 3)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, float(np.sign(np.linalg.det(Vt.T @ U.T)))])
-    R = Vt.T @ D @ U.T
-    return make_T(R, cb - R @ ca)
 
 
 def camera_pose_from_tags(

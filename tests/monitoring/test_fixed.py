@@ -104,7 +104,8 @@ def test_camera_motion_explains_a_shift_and_a_rotation(references: list[TagRefer
         shift_threshold_mm=THRESHOLD_MM,
         rotation_threshold_deg=0.1,
     )
-    assert s_mm.value == pytest.approx(4.0, abs=1.0) and s_mm.flagged
+    assert s_mm.value == pytest.approx(4.0, abs=0.2) and s_mm.flagged
+    assert r_deg.value is not None and r_deg.value < 0.02
     pan = _rotation_moving_tags_by(0.004)
     s_mm, r_deg = camera_motion(
         cal,
@@ -113,8 +114,9 @@ def test_camera_motion_explains_a_shift_and_a_rotation(references: list[TagRefer
         shift_threshold_mm=THRESHOLD_MM,
         rotation_threshold_deg=0.1,
     )
-    assert r_deg.value == pytest.approx(np.degrees(np.linalg.norm(pan)), abs=0.08)
-    assert r_deg.flagged and s_mm.value < THRESHOLD_MM  # a pan moves the tags, not the camera
+    assert r_deg.value == pytest.approx(np.degrees(np.linalg.norm(pan)), abs=0.02)
+    # a pan about the camera centre moves the tags, not the camera
+    assert r_deg.flagged and s_mm.value is not None and s_mm.value < 0.3
 
 
 def test_references_missing_gives_a_reason_not_a_number() -> None:

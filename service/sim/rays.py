@@ -10,6 +10,7 @@ back onto its pixel centre within 1e-9 px; pixels whose round trip still misses 
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 
@@ -53,6 +54,7 @@ def _key(model: CameraModel, supersample: int, with_K: bool) -> tuple[object, ..
     return (*k, model.K.tobytes()) if with_K else k
 
 
+_lock = threading.Lock()
 _cache: OrderedDict[tuple[object, ...], tuple[CameraModel, RayMap]] = OrderedDict()
 
 
@@ -195,14 +197,17 @@ def ray_map(model: CameraModel, supersample: int = 1) -> RayMap:
     if supersample < 1:
         raise ValueError("supersample must be >= 1")
     key = _key(model, supersample, with_K=True)
-    hit = _cache.get(key)
-    if hit is not None:
-        _cache.move_to_end(key)
-        return hit[1]
-    lens = _key(model, supersample, with_K=False)
-    base = next((v for k, v in _cache.items() if k[:-1] == lens and v[0].K[1, 0] == 0.0), None)
-    rays = _rescaled(base[0], base[1], model) if base is not None else _compute(model, supersample)
-    _cache[key] = (model, rays)
-    while len(_cache) > _CACHE_SIZE:
-        _cache.popitem(last=False)
-    return rays
+    with _lock:  # renders may run in several threads (capture workers)
+        hit = _cache.get(key)
+        if hit is not None:
+            _cache.move_to_end(key)
+            return hit[1]
+        lens = _key(model, supersample, with_K=False)
+        base = next((v for k, v in _cache.items() if k[:-1] == lens), None)
+        rays = (
+            _rescaled(base[0], base[1], model) if base is not None else _compute(model, supersample)
+        )
+        _cache[key] = (model, rays)
+        while len(_cache) > _CACHE_SIZE:
+            _cache.popitem(last=False)
+        return rays

@@ -16,6 +16,7 @@ byte for byte.
 
 from __future__ import annotations
 
+import threading
 import zlib
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -147,6 +148,7 @@ def _overlaps(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> boo
     return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
 
 
+_background_lock = threading.Lock()
 _background_cache: OrderedDict[tuple[object, ...], Image8] = OrderedDict()
 
 
@@ -163,15 +165,18 @@ def _background(scene: Scene, camera_id: str, model: CameraModel, T_base_cam: Ar
         model.dist.tobytes(),
         T_base_cam.tobytes(),
     )
-    hit = _background_cache.get(key)
-    if hit is not None:
-        _background_cache.move_to_end(key)
-        return hit
+    with _background_lock:
+        hit = _background_cache.get(key)
+        if hit is not None:
+            _background_cache.move_to_end(key)
+            return hit
     canvas = backdrop(_camera_seed(scene, camera_id), model.width, model.height).copy()
     _draw_table(canvas, scene, model, T_base_cam)
-    _background_cache[key] = canvas
-    while len(_background_cache) > 8:
-        _background_cache.popitem(last=False)
+    canvas.flags.writeable = False  # shared through the cache; callers copy it
+    with _background_lock:
+        _background_cache[key] = canvas
+        while len(_background_cache) > 8:
+            _background_cache.popitem(last=False)
     return canvas
 
 

@@ -72,6 +72,8 @@ def _pyramid(img: Image8) -> tuple[Image8, ...]:
             break
         half = cv2.resize(levels[-1], (w // 2, h // 2), interpolation=cv2.INTER_AREA)
         levels.append(np.asarray(half, dtype=np.uint8))
+    for lv in levels:
+        lv.flags.writeable = False  # shared through the caches
     return tuple(levels)
 
 
@@ -157,4 +159,6 @@ def backdrop(seed: int, width: int, height: int) -> Image8:
     rng = np.random.default_rng([seed, width, height, 202])
     n = _smooth_noise(rng, (height, width), (4.0, 25.0, 90.0))
     ramp = np.linspace(0.0, 1.0, width)[None, :] * rng.uniform(-0.2, 0.2)
-    return np.clip(255 * (0.3 + 0.35 * n + ramp), 0, 255).astype(np.uint8)
+    img = np.clip(255 * (0.3 + 0.35 * n + ramp), 0, 255).astype(np.uint8)
+    img.flags.writeable = False  # shared through the cache
+    return img

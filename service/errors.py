@@ -24,8 +24,10 @@
     │   ├── RobotBadResponse           503  robot_bad_response (not the bridge contract)
     │   ├── PoseUnreachable            503  pose_unreachable   (outside the robot's reach)
     │   └── RobotStopped               503  robot_stopped      (a move ended by stop)
-    └── CalibrationFailed              422  calibration_failed (a result that fails its quality
-                                                               gate; the CLI exits 1)
+    ├── CalibrationFailed              422  calibration_failed (a result that fails its quality
+    │                                                          gate; the CLI exits 1)
+    └── RecalibrationFailed            422  recalibration_failed (a run that could not finish;
+        └── CameraSilent               422  camera_silent        a camera sent no settled frames)
 
 Each error carries a message that says what is wrong and how to fix it, and optional details;
 the API maps it to ``{"error": {"code", "message", "details"}}`` with its status in one handler.
@@ -169,4 +171,11 @@ class CalibrationFailed(CalwatchError):
     """A calibration that ran but failed its quality gate."""
 
     code = "calibration_failed"
+    http_status = 422
+
+
+class RecalibrationFailed(CalwatchError):
+    """A recalibration or validation run that could not finish (its run ends failed)."""
+
+    code = "recalibration_failed"
     http_status = 422

@@ -17,7 +17,12 @@ from typing import Any
 import numpy as np
 
 from service.geometry import make_T
-from service.monitoring import FrameTags, establish_camera_references, fixed_tag_drift
+from service.monitoring import (
+    FrameTags,
+    camera_motion,
+    establish_camera_references,
+    fixed_tag_drift,
+)
 from service.sim import Scene, SimCamera, SimTag, bump_camera, look_at, render_frame
 from service.vision.apriltag import DetectorConfig, detect_tags, expected_corners_px
 from service.vision.camera import CameraModel
@@ -109,34 +114,39 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
     ]
     rows: list[dict[str, Any]] = []
 
-    def rate(kind: str, size_mm: float) -> tuple[float, float]:
+    def rate(kind: str, size_mm: float) -> tuple[float, float, str]:
         rng = np.random.default_rng(int(size_mm * 1000) + (0 if kind == "translation" else 7))
-        flagged, values = 0, []
+        flagged, values, shifts, rots = 0, [], [], []
         for e in range(n):
             s = sc if size_mm == 0 else sc.with_perturbations(_bump(kind, size_mm, rng, cal))
-            m = fixed_tag_drift(
-                cal,
-                _episode(s, cal, 10_000 * int(size_mm * 10) + e),
-                refs,
-                threshold_mm=THRESHOLD_MM,
+            frames = _episode(s, cal, 10_000 * int(size_mm * 10) + e)
+            m = fixed_tag_drift(cal, frames, refs, threshold_mm=THRESHOLD_MM)
+            sh, ro = camera_motion(
+                cal, frames, refs, shift_threshold_mm=None, rotation_threshold_deg=None
             )
             flagged += m.flagged
-            values.append(m.value if m.value is not None else np.nan)
-        return flagged / n, float(np.nanmedian(values))
+            values.append(np.nan if m.value is None else m.value)
+            shifts.append(np.nan if sh.value is None else sh.value)
+            rots.append(np.nan if ro.value is None else ro.value)
+        motion = (
+            f"camera_shift {np.nanmedian(shifts):.2f} mm, "
+            f"camera_rotation {np.nanmedian(rots):.3f} deg"
+        )
+        return flagged / n, float(np.nanmedian(values)), motion
 
-    r0, v0 = rate("translation", 0.0)
+    r0, v0, m0 = rate("translation", 0.0)
     rows.append(
         {
             "benchmark": "drift",
             "metric": "untouched_flag_rate",
             "value": r0,
             "unit": "",
-            "note": f"{n} episodes; median drift {v0:.2f} mm; target <= 0.01",
+            "note": f"{n} episodes; median drift {v0:.2f} mm, {m0}; target <= 0.01",
         }
     )
     for kind in ("translation", "rotation"):
         for size in SHIFTS_MM:
-            r, v = rate(kind, size)
+            r, v, mo = rate(kind, size)
             target = "; target >= 0.99" if size == 2.5 else ""
             rows.append(
                 {
@@ -144,7 +154,7 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
                     "metric": f"{kind}_{size:g}mm_flag_rate",
                     "value": r,
                     "unit": "",
-                    "note": f"{n} episodes; median drift {v:.2f} mm{target}",
+                    "note": f"{n} episodes; median drift {v:.2f} mm, {mo}{target}",
                 }
             )
     return rows

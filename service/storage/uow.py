@@ -9,6 +9,8 @@ from sqlalchemy.orm import Session
 
 from service.storage.repos.calibrations import CalibrationRepository
 from service.storage.repos.episodes import EpisodeRepository
+from service.storage.repos.gate import GateReader
+from service.storage.repos.jobs import JobRepository
 from service.storage.repos.rigs import RigRepository
 
 
@@ -21,6 +23,8 @@ class UnitOfWork:
         self.rigs = RigRepository(session)
         self.calibrations = CalibrationRepository(session, self.rigs, clock)
         self.episodes = EpisodeRepository(session, self.rigs, clock)
+        self.gate = GateReader(session)
+        self.jobs = JobRepository(session, self.rigs, clock)
 
     def now(self) -> datetime:
         return datetime.fromtimestamp(self.clock(), UTC)

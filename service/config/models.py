@@ -229,8 +229,29 @@ class Thresholds(_Model):
     resolve_after_episodes: int = Field(default=3, ge=1)
 
 
+class LedRegionConfig(_Model):
+    """Where a blinking LED appears in one camera's image: ``x, y, width, height`` in px."""
+
+    x: int = Field(ge=0)
+    y: int = Field(ge=0)
+    width: int = Field(gt=0)
+    height: int = Field(gt=0)
+
+
 class MonitoringConfig(_Model):
+    """``sample_hz``: frames per camera per second analysed (by timestamp).
+
+    ``stale_after_s``: a camera that sent no frame for this long while an episode records is
+    ``stale``. ``led_regions``: per camera id, the region where the sync LED blinks (episodes
+    with blinks get ``temporal_skew_ms`` against ``led_reference_camera``, default the first).
+    ``led_exposure_s``: the cameras' exposure time, which places a transition inside a frame.
+    """
+
     sample_hz: float = Field(default=5.0, gt=0, le=1000)
+    stale_after_s: float = Field(default=10.0, gt=0)
+    led_regions: dict[str, LedRegionConfig] = Field(default_factory=dict)
+    led_reference_camera: str | None = None
+    led_exposure_s: float = Field(default=0.0, ge=0)
 
 
 class RecalibrationConfig(_Model):
@@ -362,6 +383,28 @@ class MetricsConfig(_Model):
     public: bool = False
 
 
+class IngestConfig(_Model):
+    """Limits and resources of frame ingest (API.md's frames endpoint) and retention.
+
+    ``max_body_bytes``: a larger request is refused (413) while it is read.
+    ``max_image_side_px``: a wider or taller image is refused (413) before it is decoded.
+    ``min_free_bytes``: the spool refuses frames (507) when less space would be left.
+    ``queue_size``: frames waiting for detection before 429; ``workers``: detection threads
+    (default: the machine's cores). ``keep_flagged_images``: images of flagged episodes stay in
+    the spool ``image_retention_days``; robot states and detections are deleted after
+    ``retention_days`` (metrics and versions are kept).
+    """
+
+    max_body_bytes: int = Field(default=32 * 1024 * 1024, ge=1024)
+    max_image_side_px: int = Field(default=8192, ge=8)
+    min_free_bytes: int = Field(default=64 * 1024 * 1024, ge=0)
+    queue_size: int = Field(default=512, ge=1)
+    workers: int | None = Field(default=None, ge=1, le=256)
+    keep_flagged_images: bool = True
+    image_retention_days: float = Field(default=7.0, gt=0)
+    retention_days: float = Field(default=30.0, gt=0)
+
+
 class Settings(_Model):
     """The whole configuration file."""
 
@@ -371,6 +414,7 @@ class Settings(_Model):
     alerts: list[AlertSinkConfig] = Field(default_factory=list)
     auth: AuthConfig = Field(default_factory=AuthConfig)
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
+    ingest: IngestConfig = Field(default_factory=IngestConfig)
 
     @field_validator("database_url")
     @classmethod

@@ -55,7 +55,8 @@ def _key(model: CameraModel, supersample: int, with_K: bool) -> tuple[object, ..
 
 
 _lock = threading.Lock()
-_cache: OrderedDict[tuple[object, ...], tuple[CameraModel, RayMap]] = OrderedDict()
+#: key -> (model, rays, computed directly rather than resampled from another map)
+_cache: OrderedDict[tuple[object, ...], tuple[CameraModel, RayMap, bool]] = OrderedDict()
 
 
 def _sample_grid(model: CameraModel, s: int) -> tuple[Array, Array]:
@@ -157,10 +158,38 @@ def _compute(model: CameraModel, s: int) -> RayMap:
     )
 
 
-def _rescaled(base_model: CameraModel, base: RayMap, model: CameraModel) -> RayMap:
+def _bilinear(field: NDArray[np.float32], mx: Array, my: Array) -> NDArray[np.float32]:
+    """(H, W, 2) ``field`` sampled at (mx, my) with exact float64 weights (``cv2.remap``
+    quantises positions to 1/32 pixel, which would cost 0.02 px of ray accuracy)."""
+    h, w = field.shape[:2]
+    x0 = np.clip(np.floor(mx).astype(np.intp), 0, w - 2)
+    y0 = np.clip(np.floor(my).astype(np.intp), 0, h - 2)
+    fx = (mx - x0)[..., None]
+    fy = (my - y0)[..., None]
+    f = field.astype(np.float64)
+    top = f[y0, x0] * (1 - fx) + f[y0, x0 + 1] * fx
+    bottom = f[y0 + 1, x0] * (1 - fx) + f[y0 + 1, x0 + 1] * fx
+    return np.asarray(top * (1 - fy) + bottom * fy, dtype=np.float32)
+
+
+def _bilinear_separable(field: NDArray[np.float32], mx: Array, my: Array) -> NDArray[np.float32]:
+    """``_bilinear`` for a grid whose sample columns are ``mx`` (W',) and rows ``my`` (H',)."""
+    h, w = field.shape[:2]
+    x0 = np.clip(np.floor(mx).astype(np.intp), 0, w - 2)
+    y0 = np.clip(np.floor(my).astype(np.intp), 0, h - 2)
+    fx = (mx - x0)[None, :, None]
+    fy = (my - y0)[:, None, None]
+    f = field.astype(np.float64)
+    cols = np.take(f, x0, axis=1) * (1 - fx) + np.take(f, x0 + 1, axis=1) * fx  # (H, W', 2)
+    out = np.take(cols, y0, axis=0) * (1 - fy) + np.take(cols, y0 + 1, axis=0) * fy
+    return np.asarray(out, dtype=np.float32)
+
+
+def _rescaled(base_model: CameraModel, base: RayMap, model: CameraModel) -> RayMap | None:
     """The same lens with another K (a focal drift): resample the base map at the pixels where
     the new K puts each distorted normalised coordinate. The field is smooth, so bilinear
-    interpolation of it is accurate to far below a micro-radian."""
+    interpolation of it is accurate to far below a micro-radian. None when the new view
+    reaches beyond the base map (a wider view): then the rays must be computed afresh."""
     s = base.supersample
     uu, vv = _sample_grid(model, s)
     Kb, Kn = base_model.K, model.K
@@ -169,21 +198,32 @@ def _rescaled(base_model: CameraModel, base: RayMap, model: CameraModel) -> RayM
     ub = Kb[0, 0] * xd + Kb[0, 1] * yd + Kb[0, 2]
     vb = Kb[1, 1] * yd + Kb[1, 2]
     # back to sample indices of the base map
-    mx = ((ub + 0.5) * s - 0.5).astype(np.float32)
-    my = ((vb + 0.5) * s - 0.5).astype(np.float32)
-    xy = cv2.remap(base.xy, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    mx = (ub + 0.5) * s - 0.5
+    my = (vb + 0.5) * s - 0.5
     h, w = base.xy.shape[:2]
     inside = (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
-    valid = inside
+    if not bool(np.all(inside)):
+        return None
+    if Kb[0, 1] == 0.0 and Kn[0, 1] == 0.0:
+        # no skew: base column depends on u only and base row on v only (separable)
+        xy = _bilinear_separable(base.xy, mx[0], my[:, 0])
+    else:
+        xy = _bilinear(base.xy, mx, my)
+    valid = None
     if base.valid is not None:
         v8 = cv2.remap(base.valid.astype(np.uint8), mx, my, cv2.INTER_NEAREST)
-        valid = valid & (v8 > 0)
+        valid = None if bool(np.all(v8 > 0)) else v8 > 0
+    # measured round trip on every 7th ray (the interpolated map is checked, not assumed)
+    sub = xy.reshape(-1, 2)[::7].astype(np.float64)
+    px = np.column_stack([uu.ravel()[::7], vv.ravel()[::7]])
+    ok = np.ones(len(sub), bool) if valid is None else valid.ravel()[::7]
+    err = np.linalg.norm(project_normalized(model, sub[ok]) - px[ok], axis=1)
     lo, hi = xy.reshape(-1, 2).min(axis=0), xy.reshape(-1, 2).max(axis=0)
     return RayMap(
         xy_bounds=(float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
         xy=np.ascontiguousarray(xy),
-        valid=None if bool(np.all(valid)) else valid,
-        max_roundtrip_px=base.max_roundtrip_px,
+        valid=valid,
+        max_roundtrip_px=float(err.max()) if err.size else float("inf"),
         supersample=s,
     )
 
@@ -203,11 +243,12 @@ def ray_map(model: CameraModel, supersample: int = 1) -> RayMap:
             _cache.move_to_end(key)
             return hit[1]
         lens = _key(model, supersample, with_K=False)
-        base = next((v for k, v in _cache.items() if k[:-1] == lens), None)
-        rays = (
-            _rescaled(base[0], base[1], model) if base is not None else _compute(model, supersample)
-        )
-        _cache[key] = (model, rays)
+        base = next((v for k, v in _cache.items() if k[:-1] == lens and v[2]), None)
+        rays = _rescaled(base[0], base[1], model) if base is not None else None
+        exact = rays is None
+        if rays is None:
+            rays = _compute(model, supersample)
+        _cache[key] = (model, rays, exact)
         while len(_cache) > _CACHE_SIZE:
             _cache.popitem(last=False)
         return rays

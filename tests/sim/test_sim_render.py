@@ -83,3 +83,17 @@ def test_any_camera_pose_renders(model: CameraModel) -> None:
         scene = Scene(cameras=(cam,), board=base.board, tags=base.tags, texture_seed=1)
         img = render_frame(scene, "c", np.eye(4), 0.0, rng)
         assert img.shape == (96, 160) and img.dtype == np.uint8
+
+
+def test_rays_of_a_drifted_focal_are_exact_and_a_wider_view_is_not_blanked() -> None:
+    from service.sim.scenarios import wrist_model
+
+    m = wrist_model().scaled(640, 360)
+    ray_map(m)
+    for scale in (1.004, 0.7):  # a thermal drift (resampled), a much wider lens (recomputed)
+        K = m.K.copy()
+        K[0, 0] *= scale
+        K[1, 1] *= scale
+        other = CameraModel(model=m.model, width=m.width, height=m.height, K=K, dist=m.dist)
+        rays = ray_map(other)
+        assert rays.valid is None and rays.max_roundtrip_px < 1e-3

@@ -73,13 +73,14 @@ def render(
     from service.cli._common import fail, write_atomic
     from service.sim import render_frame, truth_document
     from service.sim import scenario as make_scenario
+    from service.sim.scenarios import FRAME_RATE_HZ
 
     if frames < 1:
         fail("--frames must be at least 1")
     if seed < 0:
         fail("--seed must be >= 0")
     try:
-        sc = make_scenario(scenario, seed=seed, duration_s=max(1.0, frames / 10.0 + 1.0))
+        sc = make_scenario(scenario, seed=seed, duration_s=frames / FRAME_RATE_HZ + 1.0)
     except ValueError as exc:
         fail(str(exc))
     if out.exists() and not out.is_dir():

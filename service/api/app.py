@@ -8,6 +8,7 @@ from service.api import errors
 from service.api.auth import Authenticator
 from service.api.context import ApiContext
 from service.api.routes import calibrations, episodes, health, rigs
+from service.api.routes import gate as gate_routes
 from service.config import Settings
 from service.storage import Database, head_revision
 
@@ -27,4 +28,5 @@ def create_app(*, settings: Settings, db: Database) -> FastAPI:
     app.include_router(rigs.router)
     app.include_router(calibrations.router)
     app.include_router(episodes.router)
+    app.include_router(gate_routes.router)
     return app

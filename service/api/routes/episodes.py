@@ -2,16 +2,19 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse
 
+from service.api import gate as recording_gate
 from service.api.auth import role
 from service.api.context import Ctx, EpisodeIdPath, RigId
+from service.api.lerobot import lerobot_columns
 from service.api.render import episode_json, version_json
 from service.api.schemas import EpisodeEndIn, EpisodeStartIn
-from service.errors import NotFound
+from service.errors import NotFound, RecordingBlocked
+from service.storage import UnitOfWork
 
 router = APIRouter(prefix="/v1/rigs/{rig}/episodes", tags=["episodes"])
 
@@ -23,9 +26,19 @@ router = APIRouter(prefix="/v1/rigs/{rig}/episodes", tags=["episodes"])
     responses={200: {"description": "the same start again: the same answer"}},
 )
 def start_episode(ctx: Ctx, rig: RigId, body: EpisodeStartIn) -> JSONResponse:
-    """Start an episode: pins the version active now. Repeating it answers the same (200)."""
+    """Start an episode: pins the version active now. Repeating it answers the same (200).
+
+    ``gate`` says whether the rig may record (GET .../gate); with the rig's ``gate.enforce``
+    a start the gate refuses is 409 ``recording_blocked`` and records nothing.
+    """
     with ctx.db.write() as uow:
-        started = uow.episodes.start(rig, body.episode_id, body.started_at)
+        g = recording_gate.check(uow, ctx.settings, rig)
+        if g.enforce and not g.ok and not _started(uow, rig, body.episode_id):
+            raise RecordingBlocked(
+                f"rig {rig!r} may not record: " + "; ".join(r.message for r in g.reasons),
+                details={"gate": g.to_json()},
+            )
+        started = uow.episodes.start(rig, body.episode_id, body.started_at, gate=g.to_json())
         ep = started.episode
         version = (
             uow.calibrations.get(rig, ep.calibration_version)
@@ -39,6 +52,7 @@ def start_episode(ctx: Ctx, rig: RigId, body: EpisodeStartIn) -> JSONResponse:
             "started_at": ep.started_at,
             "calibration_version": ep.calibration_version,
             "calibration": version_json(version) if version else None,
+            "gate": ep.gate if ep.gate is not None else g.to_json(),
         },
         status_code=201 if started.created else 200,
     )
@@ -79,8 +93,15 @@ def get_episode(ctx: Ctx, rig: RigId, episode: EpisodeIdPath) -> dict[str, Any]:
 
 
 @router.get("/{episode}/calibration", **role("read"))
-def episode_calibration(ctx: Ctx, rig: RigId, episode: EpisodeIdPath) -> dict[str, Any]:
-    """The calibration version pinned when the episode started."""
+def episode_calibration(
+    ctx: Ctx, rig: RigId, episode: EpisodeIdPath, format: Literal["json", "lerobot"] = "json"
+) -> dict[str, Any]:
+    """The calibration version pinned when the episode started.
+
+    ``format=lerobot``: flat keys for a LeRobot ``meta/episodes`` row (``calibration/version``,
+    ``calibration/<camera>/K`` row-major 9, ``.../dist``, ``.../T_base_camera`` or
+    ``.../T_ee_camera`` row-major 16, ``.../width``, ``.../height``, ``.../model``).
+    """
     with ctx.db.read() as uow:
         ep = uow.episodes.get(rig, episode)
         if ep.calibration_version is None:
@@ -88,4 +109,14 @@ def episode_calibration(ctx: Ctx, rig: RigId, episode: EpisodeIdPath) -> dict[st
                 f"episode {episode!r} started while rig {rig!r} had no active calibration",
                 details={"episode_id": episode},
             )
-        return version_json(uow.calibrations.get(rig, ep.calibration_version))
+        v = uow.calibrations.get(rig, ep.calibration_version)
+    return lerobot_columns(v) if format == "lerobot" else version_json(v)
+
+
+def _started(uow: UnitOfWork, rig: str, episode_id: str) -> bool:
+    """Whether this episode was started before (a repeated start answers as the first did)."""
+    try:
+        uow.episodes.get(rig, episode_id)
+    except NotFound:
+        return False
+    return True

@@ -416,3 +416,36 @@ class Job(Base):
     )
     report: Mapped[dict[str, Any] | None] = mapped_column(Json, nullable=True)
     error: Mapped[dict[str, Any] | None] = mapped_column(Json, nullable=True)
+
+
+class EstablishedReferenceRow(Base):
+    """A tag reference measured from a version's first analysed episode.
+
+    Versions are immutable, so references the monitors establish live here, keyed by version;
+    the API shows them in the version's ``tag_references`` beside those it was imported with.
+    """
+
+    __tablename__ = "established_references"
+    __table_args__ = (
+        Index(
+            "uq_established_references_one",
+            "version_id",
+            "tag_id",
+            func.coalesce(text("camera_id"), text("''")),
+            unique=True,
+        ),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    version_id: Mapped[int] = mapped_column(
+        ForeignKey("calibration_versions.id", ondelete="CASCADE")
+    )
+    rig_id: Mapped[str] = mapped_column(String(64))
+    tag_id: Mapped[int] = mapped_column(Integer)
+    camera_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    T_base_tag: Mapped[list[list[float]]] = mapped_column(Json)
+    n_frames: Mapped[int] = mapped_column(Integer)
+    episode_pk: Mapped[int | None] = mapped_column(
+        ForeignKey("episodes.pk", ondelete="SET NULL"), nullable=True
+    )
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime())

@@ -30,11 +30,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
 
-from service.geometry import invert, rvec_to_R
 from service.vision.camera import CameraModel
 
 Array = NDArray[np.float64]
@@ -60,7 +60,7 @@ class ChainObservation:
 class BundleResult:
     """Refined poses with (6, 6) covariances of (dt [m], dr [rad]) for each unknown.
 
-    T_base_ee: the corrected robot poses; residuals_px per observation (N_i, 2) projected -
+    T_base_ee: the robot poses used; residuals_px per observation (N_i, 2) projected -
     detected; sigma_px: the corner noise per axis the fit implies.
     """
 
@@ -75,9 +75,23 @@ class BundleResult:
     n_evaluations: int
 
 
+def _exp(r: Array) -> Array:
+    """Rotation vector -> (3, 3) (cv2.Rodrigues: ~10x cheaper than scipy here, hot loop)."""
+    R, _ = cv2.Rodrigues(np.asarray(r, dtype=np.float64).reshape(3, 1))
+    return np.asarray(R, dtype=np.float64)
+
+
+def _inv(T: Array) -> Array:
+    out = np.eye(4)
+    R = T[:3, :3]
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ T[:3, 3]
+    return out
+
+
 def _perturb(T0: Array, d: Array) -> Array:
     T = T0.copy()
-    T[:3, :3] = T0[:3, :3] @ rvec_to_R(d[3:6])
+    T[:3, :3] = T0[:3, :3] @ _exp(d[3:6])
     T[:3, 3] = T0[:3, 3] + d[:3]
     return T
 
@@ -87,7 +101,7 @@ def _link(link: Link, T_base_ee: Array) -> Array:
         return np.eye(4)
     if link == "base_ee":
         return T_base_ee
-    return invert(T_base_ee)
+    return _inv(T_base_ee)
 
 
 def view_residual(
@@ -98,7 +112,7 @@ def view_residual(
     obs: ChainObservation,
 ) -> Array:
     """(N, 2) projected - detected for one view."""
-    T_cb = invert(T_cparent_camera) @ T_link @ T_bparent_board
+    T_cb = _inv(T_cparent_camera) @ T_link @ T_bparent_board
     p_cam = obs.obj @ T_cb[:3, :3].T + T_cb[:3, 3]
     r = camera.project(p_cam) - obs.px
     # A corner pushed behind the camera gets a large finite residual so the solver backs off.
@@ -133,36 +147,38 @@ def rms_px(res: Sequence[Array]) -> float:
 
 
 class _Problem:
-    """Parameter layout: [free cameras 6 each][board 6 unless fixed][robot poses 6 each]."""
+    """Parameters: [free cameras 6 each][board 6 unless fixed].
+
+    With robot_sigma, each view's residuals are whitened by their covariance
+    sigma_px^2 I + J_pose S_robot J_pose^T: the robot pose errors marginalised to first order
+    (the same estimate as carrying a corrected pose per view with its prior, without the
+    6 parameters per pose).
+    """
 
     def __init__(
         self,
         cameras: Sequence[CameraModel],
         cams0: list[Array],
         board0: Array,
-        poses0: list[Array],
+        poses: list[Array],
         observations: Sequence[ChainObservation],
         free_cams: list[int],
         fix_board: bool,
         robot_sigma: tuple[float, float] | None,
     ) -> None:
         self.cameras = cameras
-        self.cams0, self.board0, self.poses0 = cams0, board0, poses0
+        self.cams0, self.board0, self.poses = cams0, board0, poses
         self.obs = observations
         self.free_cams = free_cams
         self.fix_board = fix_board
         self.robot_sigma = robot_sigma
-        used = sorted({o.pose for o in observations if o.link != "same"})
-        self.free_poses = used if robot_sigma is not None else []
-        self.n_global = 6 * len(free_cams) + (0 if fix_board else 6)
-        self.n = self.n_global + 6 * len(self.free_poses)
-        self.pose_col = {p: self.n_global + 6 * k for k, p in enumerate(self.free_poses)}
+        self.n = 6 * len(free_cams) + (0 if fix_board else 6)
         self.n_px = [2 * o.obj.shape[0] for o in observations]
         self.m_px = sum(self.n_px)
-        self.m = self.m_px + 6 * len(self.free_poses)
         self.sigma_px = 1.0
+        self.whiten: list[Array | None] = [None] * len(observations)
 
-    def unpack(self, x: Array) -> tuple[list[Array], Array, list[Array]]:
+    def unpack(self, x: Array) -> tuple[list[Array], Array]:
         cams = list(self.cams0)
         for k, c in enumerate(self.free_cams):
             cams[c] = _perturb(self.cams0[c], x[6 * k : 6 * k + 6])
@@ -170,73 +186,60 @@ class _Problem:
         if not self.fix_board:
             o = 6 * len(self.free_cams)
             board = _perturb(self.board0, x[o : o + 6])
-        poses = list(self.poses0)
-        for p, col in self.pose_col.items():
-            poses[p] = _pose_perturb(self.poses0[p], x[col : col + 6])
-        return cams, board, poses
+        return cams, board
 
     def pixel_residuals(self, x: Array) -> list[Array]:
-        cams, board, poses = self.unpack(x)
-        return chain_residuals(self.cameras, cams, board, poses, self.obs)
+        cams, board = self.unpack(x)
+        return chain_residuals(self.cameras, cams, board, self.poses, self.obs)
 
-    def _prior(self, x: Array) -> Array:
-        if not self.free_poses or self.robot_sigma is None:
-            return np.zeros(0)
-        st, sr = self.robot_sigma
-        d = x[self.n_global :].reshape(-1, 6)
-        return np.concatenate([d[:, :3] / st, d[:, 3:] / sr], axis=1).reshape(-1)
+    def update_whitening(self, x: Array, step: float = 1e-7) -> None:
+        """Per-view inverse square roots of the residual covariance at ``x``."""
+        cams, board = self.unpack(x)
+        for i, o in enumerate(self.obs):
+            n = self.n_px[i]
+            S = np.eye(n) * self.sigma_px**2
+            if self.robot_sigma is not None and o.link != "same":
+                st, sr = self.robot_sigma
+                Jp = np.empty((n, 6))
+                for k in range(6):
+                    d = np.zeros(6)
+                    d[k] = step
+                    rp = view_residual(
+                        self.cameras[o.camera],
+                        cams[o.camera],
+                        _link(o.link, _perturb(self.poses[o.pose], d)),
+                        board,
+                        o,
+                    )
+                    rm = view_residual(
+                        self.cameras[o.camera],
+                        cams[o.camera],
+                        _link(o.link, _perturb(self.poses[o.pose], -d)),
+                        board,
+                        o,
+                    )
+                    Jp[:, k] = (rp - rm).reshape(-1) / (2 * step)
+                S_robot = np.diag([st**2] * 3 + [sr**2] * 3)
+                S = S + Jp @ S_robot @ Jp.T
+            L = np.linalg.cholesky(S)
+            self.whiten[i] = np.linalg.inv(L)
 
     def fun(self, x: Array) -> Array:
-        r = np.concatenate([e.reshape(-1) for e in self.pixel_residuals(x)]) / self.sigma_px
-        return np.concatenate([r, self._prior(x)])
+        res = self.pixel_residuals(x)
+        out = []
+        for W, r in zip(self.whiten, res, strict=True):
+            v = r.reshape(-1)
+            out.append(v / self.sigma_px if W is None else W @ v)
+        return np.concatenate(out)
 
     def jac(self, x: Array, step: float = 1e-7) -> Array:
-        """Central differences, blockwise: a robot pose moves only its own views' residuals."""
-        J = np.zeros((self.m, self.n))
-        for j in range(self.n_global):
+        """Central differences over the (few) pose parameters."""
+        J = np.empty((self.m_px, self.n))
+        for j in range(self.n):
             e = np.zeros(self.n)
             e[j] = step
             J[:, j] = (self.fun(x + e) - self.fun(x - e)) / (2 * step)
-        if not self.free_poses:
-            return J
-        cams, board, _ = self.unpack(x)
-        offsets = np.concatenate([[0], np.cumsum(self.n_px)])
-        for i, o in enumerate(self.obs):
-            if o.pose not in self.pose_col:
-                continue
-            col = self.pose_col[o.pose]
-            rows = slice(int(offsets[i]), int(offsets[i + 1]))
-            for k in range(6):
-                d = x[col : col + 6].copy()
-                d[k] += step
-                rp = view_residual(
-                    self.cameras[o.camera],
-                    cams[o.camera],
-                    _link(o.link, _pose_perturb(self.poses0[o.pose], d)),
-                    board,
-                    o,
-                )
-                d[k] -= 2 * step
-                rm = view_residual(
-                    self.cameras[o.camera],
-                    cams[o.camera],
-                    _link(o.link, _pose_perturb(self.poses0[o.pose], d)),
-                    board,
-                    o,
-                )
-                J[rows, col + k] = (rp - rm).reshape(-1) / (2 * step * self.sigma_px)
-        st, sr = self.robot_sigma if self.robot_sigma is not None else (1.0, 1.0)
-        for k, p in enumerate(self.free_poses):
-            col = self.pose_col[p]
-            r0 = self.m_px + 6 * k
-            J[r0 : r0 + 3, col : col + 3] = np.eye(3) / st
-            J[r0 + 3 : r0 + 6, col + 3 : col + 6] = np.eye(3) / sr
         return J
-
-
-def _pose_perturb(T0: Array, d: Array) -> Array:
-    """A robot pose's error: rotation about the flange axes, translation in the base frame."""
-    return _perturb(T0, d)
 
 
 def refine_chain(
@@ -273,14 +276,15 @@ def refine_chain(
         fix_board,
         robot_sigma,
     )
-    if prob.n_global == 0:
+    if prob.n == 0:
         raise ValueError("nothing to refine: every pose is fixed")
-    if prob.m_px <= prob.n_global:
-        raise ValueError(f"{prob.m_px // 2} corners cannot determine {prob.n_global} parameters")
+    if prob.m_px <= prob.n:
+        raise ValueError(f"{prob.m_px // 2} corners cannot determine {prob.n} parameters")
     prob.sigma_px = sigma_px0
     nfev = 0
     x = np.zeros(prob.n)
     for _ in range(2):
+        prob.update_whitening(x)
         sol = least_squares(
             prob.fun,
             x,
@@ -297,13 +301,19 @@ def refine_chain(
         x = sol.x
         nfev += int(sol.nfev)
         r = np.concatenate([e.reshape(-1) for e in prob.pixel_residuals(x)])
-        # Per-axis corner noise: pixel residuals over their share of the degrees of freedom.
-        dof = max(prob.m_px - prob.n_global, 1)
-        prob.sigma_px = max(float(np.sqrt(r @ r / dof)), 1e-4)
-    cams1, board1, poses1 = prob.unpack(x)
+        if robot_sigma is None:
+            # Per-axis corner noise: the residuals over their degrees of freedom.
+            prob.sigma_px = max(float(np.sqrt(r @ r / max(prob.m_px - prob.n, 1))), 1e-4)
+        else:
+            # The pixel share of the whitened chi^2: scale sigma_px so chi^2 / dof = 1
+            # (approximately, holding the robot's share fixed).
+            chi2 = float(np.sum(prob.fun(x) ** 2)) / max(prob.m_px - prob.n, 1)
+            prob.sigma_px = max(prob.sigma_px * float(np.sqrt(chi2)), 1e-4)
+    cams1, board1 = prob.unpack(x)
     # Re-linearise at the solution (perturbations zero) for the covariance.
-    prob.cams0, prob.board0, prob.poses0 = cams1, board1, poses1
+    prob.cams0, prob.board0 = cams1, board1
     x0 = np.zeros(prob.n)
+    prob.update_whitening(x0)
     J = prob.jac(x0)
     w = _robust_weights(prob.fun(x0), loss, f_scale_sigma)
     Jw = J * w[:, None]
@@ -317,11 +327,11 @@ def refine_chain(
         cov_cams[c] = cov[6 * k : 6 * k + 6, 6 * k : 6 * k + 6]
     o = 6 * len(free_cams)
     cov_board = np.zeros((6, 6)) if fix_board else cov[o : o + 6, o : o + 6]
-    res = chain_residuals(cameras, cams1, board1, poses1, observations)
+    res = chain_residuals(cameras, cams1, board1, prob.poses, observations)
     return BundleResult(
         T_cparent_camera=tuple(cams1),
         T_bparent_board=board1,
-        T_base_ee=tuple(poses1),
+        T_base_ee=tuple(prob.poses),
         cov_camera=tuple(cov_cams),
         cov_board=cov_board,
         residuals_px=tuple(res),

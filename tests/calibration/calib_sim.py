@@ -105,8 +105,22 @@ class Views:
     X_true: Array  # T_ee_camera (eye-in-hand) or T_base_camera (eye-to-hand)
     Z_true: Array  # T_base_board (eye-in-hand) or T_ee_board (eye-to-hand)
 
-    def detections(self) -> list[CharucoDetection]:
-        return [detect_charuco(im, self.spec) for im in self.images]
+    def detections(self, noise_px: float = 0.0, seed: int = 0) -> list[CharucoDetection]:
+        """Detections of the rendered images, plus iid Gaussian noise of ``noise_px`` per axis
+        (the renderer's corners are ~0.05 px good; real ones are several times worse)."""
+        dets = [detect_charuco(im, self.spec) for im in self.images]
+        if noise_px <= 0:
+            return dets
+        rng = np.random.default_rng([seed, 77])
+        return [
+            CharucoDetection(
+                ids=d.ids,
+                corners_px=d.corners_px + rng.normal(size=d.corners_px.shape) * noise_px,
+                n_markers=d.n_markers,
+                image_size=d.image_size,
+            )
+            for d in dets
+        ]
 
     def truth_px(self, i: int) -> tuple[NDArray[np.int64], Array]:
         return board_corners_px(self.scene, self.camera_id, self.T_base_ee_true[i], 0.0)

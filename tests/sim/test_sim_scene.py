@@ -230,3 +230,23 @@ def test_tabletop_is_the_example_config_rig() -> None:
     ee = ideal.tag(rig.ee_tag.id)
     assert ee.parent == "ee" and ee.size_m == rig.ee_tag.size
     np.testing.assert_allclose(ee.T_parent_tag, rig.ee_tag.T_ee_tag.T(), atol=1e-6)
+
+
+def test_a_hand_held_board_is_seen_by_both_stereo_cameras_where_the_truth_says() -> None:
+    hs = scenario("head-stereo", seed=2)
+    t = 3.0
+    T_hand = hs.trajectory.pose(t)
+    detector = cv2.aruco.CharucoDetector(TABLETOP_BOARD.cv_board())
+    for cam in ("left", "right"):
+        img = render_frame(hs.scene, cam, T_hand, t, np.random.default_rng(1))
+        corners, ids, _, _ = detector.detectBoard(img)
+        tid, tpx = board_corners_px(hs.scene, cam, T_hand, t)
+        truth = dict(zip(tid.tolist(), tpx, strict=True))
+        err = [
+            np.linalg.norm(p - truth[i])
+            for i, p in zip(ids.ravel(), corners.reshape(-1, 2), strict=True)
+        ]
+        assert len(err) == TABLETOP_BOARD.n_corners and np.median(err) < 0.1
+    T_left = hs.scene.T_base_camera("left", T_hand, t)
+    T_right = hs.scene.T_base_camera("right", T_hand, t)
+    assert abs(np.linalg.norm((np.linalg.inv(T_left) @ T_right)[:3, 3]) - 0.065) < 1e-3

@@ -33,6 +33,8 @@ from service.vision.targets import CharucoSpec
 
 Array = NDArray[np.float64]
 Parent = Literal["base", "ee"]
+#: Views with fewer corners are not used by the rig solve.
+MIN_VIEW_CORNERS = 6
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -134,6 +136,8 @@ def solve_rig(
         if not 0 <= v.pose < len(T_base_ee):
             raise BadInput(f"a view of {v.camera_id} names robot pose {v.pose}, out of range")
     Ts = [np.asarray(T, dtype=np.float64) for T in T_base_ee]
+    # A view with a handful of corners pins nothing down and can break PnP.
+    views = [v for v in views if v.detection.n_corners >= MIN_VIEW_CORNERS]
     per_cam: dict[str, list[RigView]] = {c.camera_id: [] for c in cameras}
     for v in views:
         per_cam[v.camera_id].append(v)

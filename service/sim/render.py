@@ -325,7 +325,8 @@ def _gain(
 
 
 def _blur_samples(scene: Scene, camera_id: str, T0: Array, T1: Array, t_s: float) -> int:
-    """Enough sub-exposures that the image moves at most half a pixel between two of them."""
+    """Enough sub-exposures that the image moves at most half a pixel between two of them
+    (judged by the projected centres of the targets)."""
     model = scene.camera_model(camera_id, t_s)
     pts = []
     for T in (T0, T1):
@@ -339,6 +340,8 @@ def _blur_samples(scene: Scene, camera_id: str, T0: Array, T1: Array, t_s: float
     d = np.linalg.norm(pts[1] - pts[0], axis=1)
     d = d[np.isfinite(d)]
     move = float(d.max()) if d.size else 0.0
+    if move < 0.25:
+        return 1  # the image moves less than a quarter pixel: one exposure at mid-time
     return int(np.clip(np.ceil(move / 0.5) + 1, 2, _MAX_BLUR_SAMPLES))
 
 
@@ -364,7 +367,7 @@ def render_frame(
         T1 = np.asarray(T_base_ee_end, dtype=np.float64).reshape(4, 4)
         n = _blur_samples(scene, camera_id, T0, T1, t_s)
         acc: NDArray[np.float32] | None = None
-        for a in np.linspace(0.0, 1.0, n):
+        for a in np.linspace(0.0, 1.0, n) if n > 1 else [0.5]:
             T = interpolate_poses([0.0, 1.0], np.stack([T0, T1]), [a])[0]
             r = render_radiance(scene, camera_id, T, t_s + a * im.exposure_s).astype(np.float32)
             acc = r if acc is None else acc + r

@@ -10,7 +10,7 @@ A run opens one window per pose: after a move returned at ``t_ret``, it waits fo
 timestamp: a frame that arrives late but is older than one already kept replaces the newest).
 A camera that has sent too few frames when the window's time-out passes fails the run, named in
 ``CameraSilent``. A validation run's fast-motion capture opens a window without a frame limit
-(``frames_per_pose=None``) up to an end time.
+(``frames_per_pose=None``) up to an end time before it starts the motion, and closes it after.
 """
 
 from __future__ import annotations
@@ -184,14 +184,15 @@ class FrameCollectors:
     ) -> dict[str, list[CollectedFrame]]:
         """Wait (on ``clock``) for ``frames_per_pose`` frames of every camera after ``not_before_s``.
 
-        Raises ``CameraSilent`` naming every camera short of frames at ``not_before_s +
-        timeout_s``. The waits go through ``clock`` so that simulated time drives simulated
-        capture.
+        ``not_before_s`` is robot time (the frames' time base); ``timeout_s`` counts on
+        ``clock`` from now, so it must cover the settle time too. Raises ``CameraSilent``
+        naming every camera short of frames when it passes. The waits go through ``clock`` so
+        that simulated time drives simulated capture.
         """
         window = self.open(
             rig_id, camera_ids, not_before_s=not_before_s, frames_per_pose=frames_per_pose
         )
-        deadline_s = max(clock.now(), not_before_s) + timeout_s
+        deadline_s = clock.now() + timeout_s
         try:
             while not window._complete.is_set():
                 left_s = deadline_s - clock.now()
@@ -205,30 +206,4 @@ class FrameCollectors:
             raise CameraSilent(
                 missing, wanted=frames_per_pose, got={c: len(frames[c]) for c in missing}
             )
-        return frames
-
-    def gather(
-        self,
-        rig_id: str,
-        camera_ids: Sequence[str],
-        *,
-        not_before_s: float,
-        until_s: float,
-        clock: Clock,
-        grace_s: float = 0.5,
-        poll_s: float = 0.05,
-    ) -> dict[str, list[CollectedFrame]]:
-        """Every frame of each camera between ``not_before_s`` and ``until_s``.
-
-        Waits on ``clock`` until ``until_s + grace_s`` (frames arrive after they were taken).
-        """
-        window = self.open(
-            rig_id, camera_ids, not_before_s=not_before_s, frames_per_pose=None, until_s=until_s
-        )
-        never = threading.Event()
-        try:
-            while (left_s := until_s + grace_s - clock.now()) > 0:
-                clock.wait(never, min(poll_s, left_s))
-        finally:
-            frames = self.close(window)
         return frames

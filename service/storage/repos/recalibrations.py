@@ -1,0 +1,339 @@
+"""Recalibration and validation runs, and the validation reports stored on versions.
+
+At most one unfinished run per rig: the partial unique index ``uq_recalibration_runs_one_running``
+holds it, and :meth:`RecalibrationRepository.create` turns its violation into
+``RunInProgress`` (409 ``recalibration_running``). A validation-only run is a row of the same
+table with ``detail.kind = "validation"`` (it drives the same robot, so it excludes a
+recalibration and the other way round); its report is a row of ``validation_reports`` keyed by
+the version it validated (versions themselves are never edited).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any, Literal
+
+from sqlalchemy import Boolean, ForeignKey, Index, Integer, String, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Mapped, Session, mapped_column
+
+from service.errors import NotFound, RunInProgress
+from service.storage.repos.rigs import RigRepository
+from service.storage.tables import RUN_ACTIVE_STATES, RUN_STATES, Base, RecalibrationRun
+from service.storage.types import Json, UTCDateTime
+
+RunKind = Literal["recalibration", "validation"]
+FINAL_STATES = tuple(s for s in RUN_STATES if s not in RUN_ACTIVE_STATES)
+
+
+class ValidationReportRow(Base):
+    """A validation run's report on a version (migration 0004; kept here beside its repository)."""
+
+    __tablename__ = "validation_reports"
+    __table_args__ = (Index("ix_validation_reports_version", "rig_id", "version_id", "id"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    rig_id: Mapped[str] = mapped_column(String(64), ForeignKey("rigs.id", ondelete="CASCADE"))
+    version_id: Mapped[int] = mapped_column(ForeignKey("calibration_versions.id"))
+    run_id: Mapped[int | None] = mapped_column(ForeignKey("recalibration_runs.id"), nullable=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    passed: Mapped[bool] = mapped_column(Boolean)
+    report: Mapped[dict[str, Any]] = mapped_column(Json)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class RunRecord:
+    """A run as stored (API.md's recalibration run object is rendered from it)."""
+
+    id: int
+    rig_id: str
+    kind: RunKind
+    reason: str
+    trigger: str
+    state: str
+    poses_done: int
+    poses_total: int
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    heartbeat_at: datetime | None
+    result_version_id: int | None
+    validation: dict[str, Any] | None = field(default=None)
+    error: dict[str, Any] | None = field(default=None)
+    detail: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def finished(self) -> bool:
+        return self.state in FINAL_STATES
+
+    @property
+    def alert_id(self) -> str | None:
+        """The drift alert that triggered this run, if one did."""
+        value = self.detail.get("alert_id")
+        return None if value is None else str(value)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ValidationReportRecord:
+    id: int
+    rig_id: str
+    version_id: int
+    run_id: int | None
+    created_at: datetime
+    passed: bool
+    report: dict[str, Any]
+
+
+class RecalibrationRepository:
+    def __init__(self, session: Session, rigs: RigRepository, clock: Callable[[], float]) -> None:
+        self.s = session
+        self.rigs = rigs
+        self.clock = clock
+
+    def create(
+        self,
+        rig_id: str,
+        *,
+        reason: str,
+        trigger: str,
+        poses_total: int,
+        kind: RunKind = "recalibration",
+        alert_id: str | None = None,
+    ) -> RunRecord:
+        """A new queued run; ``RunInProgress`` while another run of the rig is unfinished."""
+        self.rigs.require(rig_id)
+        detail: dict[str, Any] = {"kind": kind}
+        if alert_id is not None:
+            detail["alert_id"] = alert_id
+        row = RecalibrationRun(
+            rig_id=rig_id,
+            reason=reason,
+            trigger=trigger,
+            state="queued",
+            poses_done=0,
+            poses_total=poses_total,
+            created_at=self._now(),
+            detail=detail,
+        )
+        try:
+            with self.s.begin_nested():
+                self.s.add(row)
+                self.s.flush()
+        except IntegrityError:
+            running = self.running(rig_id)
+            raise RunInProgress(
+                f"rig {rig_id!r} already has a run in progress"
+                + (f" (run {running.id}, {running.state})" if running else "")
+                + "; wait for it to finish",
+                details={"rig_id": rig_id, "run_id": running.id if running else None},
+            ) from None
+        return _record(row)
+
+    def get(self, rig_id: str, run_id: int) -> RunRecord:
+        return _record(self._row(rig_id, run_id))
+
+    def by_id(self, run_id: int) -> RunRecord | None:
+        row = self.s.get(RecalibrationRun, run_id)
+        return None if row is None else _record(row)
+
+    def list(
+        self, rig_id: str, *, kind: RunKind | None = None, limit: int = 100, offset: int = 0
+    ) -> list[RunRecord]:
+        """Newest first; ``kind`` keeps recalibration or validation runs only."""
+        self.rigs.require(rig_id)
+        rows = self.s.scalars(
+            select(RecalibrationRun)
+            .where(RecalibrationRun.rig_id == rig_id)
+            .order_by(RecalibrationRun.id.desc())
+        )
+        out = [_record(r) for r in rows]
+        if kind is not None:
+            out = [r for r in out if r.kind == kind]
+        return out[offset : offset + limit]
+
+    def running(self, rig_id: str) -> RunRecord | None:
+        """The rig's unfinished run, if any."""
+        row = self.s.scalars(
+            select(RecalibrationRun).where(
+                RecalibrationRun.rig_id == rig_id,
+                RecalibrationRun.state.in_(RUN_ACTIVE_STATES),
+            )
+        ).first()
+        return None if row is None else _record(row)
+
+    def unfinished(self) -> list[RunRecord]:
+        """Every unfinished run of every rig (at start-up: the ones a crash left mid-way)."""
+        rows = self.s.scalars(
+            select(RecalibrationRun)
+            .where(RecalibrationRun.state.in_(RUN_ACTIVE_STATES))
+            .order_by(RecalibrationRun.id)
+        )
+        return [_record(r) for r in rows]
+
+    def for_alert(self, rig_id: str, alert_id: str) -> RunRecord | None:
+        """The run a drift alert triggered (at most one per firing alert)."""
+        rows = self.s.scalars(
+            select(RecalibrationRun).where(
+                RecalibrationRun.rig_id == rig_id, RecalibrationRun.trigger == "drift"
+            )
+        )
+        for r in rows:
+            if (r.detail or {}).get("alert_id") == alert_id:
+                return _record(r)
+        return None
+
+    def advance(
+        self,
+        run_id: int,
+        *,
+        state: str,
+        poses_done: int | None = None,
+        detail: dict[str, Any] | None = None,
+    ) -> RunRecord:
+        """Move an unfinished run to ``state`` (an unfinished one), with its progress."""
+        row = self._unfinished_row(run_id)
+        if state not in RUN_ACTIVE_STATES:
+            raise ValueError(f"advance() takes an unfinished state, got {state!r}")
+        now = self._now()
+        if row.started_at is None and state != "queued":
+            row.started_at = now
+        row.state = state
+        row.heartbeat_at = now
+        if poses_done is not None:
+            row.poses_done = poses_done
+        if detail:
+            row.detail = {**(row.detail or {}), **detail}
+        self.s.flush()
+        return _record(row)
+
+    def finish(
+        self,
+        run_id: int,
+        *,
+        state: Literal["succeeded", "failed", "interrupted"],
+        error: dict[str, Any] | None = None,
+        validation: dict[str, Any] | None = None,
+        result_version_id: int | None = None,
+        detail: dict[str, Any] | None = None,
+    ) -> RunRecord:
+        """End a run (once: a finished run is never changed again)."""
+        row = self._unfinished_row(run_id)
+        now = self._now()
+        row.state = state
+        row.finished_at = now
+        row.heartbeat_at = now
+        row.error = error
+        row.validation = validation
+        row.result_version_id = result_version_id
+        if detail:
+            row.detail = {**(row.detail or {}), **detail}
+        self.s.flush()
+        return _record(row)
+
+    # -- validation reports ----------------------------------------------------------------------
+
+    def add_report(
+        self, rig_id: str, version_id: int, *, run_id: int | None, report: dict[str, Any]
+    ) -> ValidationReportRecord:
+        row = ValidationReportRow(
+            rig_id=rig_id,
+            version_id=version_id,
+            run_id=run_id,
+            created_at=self._now(),
+            passed=bool(report.get("passed")),
+            report=report,
+        )
+        self.s.add(row)
+        self.s.flush()
+        return _report(row)
+
+    def reports(self, rig_id: str, version_id: int | None = None) -> list[ValidationReportRecord]:
+        """Validation reports of the rig (of one version), newest first."""
+        q = select(ValidationReportRow).where(ValidationReportRow.rig_id == rig_id)
+        if version_id is not None:
+            q = q.where(ValidationReportRow.version_id == version_id)
+        rows = self.s.scalars(q.order_by(ValidationReportRow.id.desc()))
+        return [_report(r) for r in rows]
+
+    # -- internals -------------------------------------------------------------------------------
+
+    def _row(self, rig_id: str, run_id: int) -> RecalibrationRun:
+        self.rigs.require(rig_id)
+        row = self.s.scalars(
+            select(RecalibrationRun).where(
+                RecalibrationRun.id == run_id, RecalibrationRun.rig_id == rig_id
+            )
+        ).first()
+        if row is None:
+            raise NotFound(
+                f"rig {rig_id!r} has no run {run_id}; GET /v1/rigs/{rig_id}/recalibrations "
+                "lists them",
+                details={"rig_id": rig_id, "run_id": run_id},
+            )
+        return row
+
+    def _unfinished_row(self, run_id: int) -> RecalibrationRun:
+        row = self.s.get(RecalibrationRun, run_id, with_for_update=True)
+        if row is None:
+            raise NotFound(f"no run {run_id}", details={"run_id": run_id})
+        if row.state not in RUN_ACTIVE_STATES:
+            raise RunFinished(run_id, row.state)
+        return row
+
+    def _now(self) -> datetime:
+        return datetime.fromtimestamp(self.clock(), UTC)
+
+
+class RunFinished(Exception):
+    """A run that ended (e.g. marked interrupted by another process) cannot change again."""
+
+    def __init__(self, run_id: int, state: str) -> None:
+        super().__init__(f"run {run_id} already ended ({state})")
+        self.run_id = run_id
+        self.state = state
+
+
+def _record(row: RecalibrationRun) -> RunRecord:
+    detail = dict(row.detail or {})
+    kind: RunKind = "validation" if detail.get("kind") == "validation" else "recalibration"
+    return RunRecord(
+        id=row.id,
+        rig_id=row.rig_id,
+        kind=kind,
+        reason=row.reason,
+        trigger=row.trigger,
+        state=row.state,
+        poses_done=row.poses_done,
+        poses_total=row.poses_total,
+        created_at=row.created_at,
+        started_at=row.started_at,
+        finished_at=row.finished_at,
+        heartbeat_at=row.heartbeat_at,
+        result_version_id=row.result_version_id,
+        validation=row.validation,
+        error=row.error,
+        detail=detail,
+    )
+
+
+def _report(row: ValidationReportRow) -> ValidationReportRecord:
+    return ValidationReportRecord(
+        id=row.id,
+        rig_id=row.rig_id,
+        version_id=row.version_id,
+        run_id=row.run_id,
+        created_at=row.created_at,
+        passed=row.passed,
+        report=row.report,
+    )
+
+
+__all__: Sequence[str] = (
+    "FINAL_STATES",
+    "RecalibrationRepository",
+    "RunFinished",
+    "RunRecord",
+    "ValidationReportRecord",
+)

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import pytest
+from recal_helpers import seed
 
 from service.errors import NotFound, RunInProgress
 from service.storage import Database
 from service.storage.repos.recalibrations import RunFinished
-from recal_helpers import seed
 
 
 def test_one_unfinished_run_per_rig_and_its_life(migrated_db: Database) -> None:
@@ -16,9 +16,8 @@ def test_one_unfinished_run_per_rig_and_its_life(migrated_db: Database) -> None:
     with db.write() as uow:
         run = uow.recalibrations.create(rig.id, reason="bumped", trigger="manual", poses_total=12)
     assert run.state == "queued" and run.kind == "recalibration"
-    with pytest.raises(RunInProgress) as e:
-        with db.write() as uow:
-            uow.recalibrations.create(rig.id, reason="again", trigger="manual", poses_total=12)
+    with pytest.raises(RunInProgress) as e, db.write() as uow:
+        uow.recalibrations.create(rig.id, reason="again", trigger="manual", poses_total=12)
     assert e.value.code == "recalibration_running"
     assert e.value.details["run_id"] == run.id
     with db.write() as uow:
@@ -27,9 +26,8 @@ def test_one_unfinished_run_per_rig_and_its_life(migrated_db: Database) -> None:
     with db.write() as uow:
         done = uow.recalibrations.finish(run.id, state="failed", error={"code": "x"})
     assert done.finished and done.finished_at is not None
-    with pytest.raises(RunFinished):
-        with db.write() as uow:
-            uow.recalibrations.advance(run.id, state="solving")
+    with pytest.raises(RunFinished), db.write() as uow:
+        uow.recalibrations.advance(run.id, state="solving")
     # the rig is free again; a validation run is a run of the same table
     with db.write() as uow:
         v = uow.recalibrations.create(

@@ -351,7 +351,7 @@ def detect_tags(
     ``expected_px``, else every id).
     ``expected_px``: per tag id, its expected (4, 2) corners (from a reference pose projected
     through the camera); those tags are searched in padded crops first, and the whole frame is
-    searched only if one of them is missing there, or if ``ids`` (or the size mapping) names a
+    searched only if one expected fully inside the image is missing there, or if ``ids`` (or the size mapping) names a
     tag with no expected place (give the ee tag's place from FK to keep the fast path). Without
     ``expected_px`` the whole frame is searched. A tag id
     seen more than once keeps the detection nearest its expected place, else the one with the
@@ -388,7 +388,15 @@ def detect_tags(
     if allowed is None and expected:
         allowed = set(expected)
     unplaced = allowed is not None and bool(allowed - set(expected))
-    if not expected or unplaced or any(k not in found for k in expected):
+    # A tag expected (partly) outside the image is not looked for in the whole frame: it is
+    # out of view, not lost, and searching for it would cost the full-frame time every frame.
+    in_view = {
+        k
+        for k, c in expected.items()
+        if np.all(np.isfinite(c))
+        and np.all((c >= 0) & (c <= np.array([w - 1, h - 1], dtype=np.float64)))
+    }
+    if not expected or unplaced or any(k not in found for k in in_view):
         by_id: dict[int, list[TagCorners]] = {}
         for t in detect_corners(gray, cfg):
             if wanted(t) and t.tag_id not in found:

@@ -259,3 +259,16 @@ def test_12_bit_data_in_16_bit_images_is_scaled_not_darkened() -> None:
     twelve = gray.astype(np.uint16) << 4  # values up to 4080
     assert [d.tag_id for d in detect_tags(twelve, cam, size_m=SIZE_M)] == [d.tag_id for d in ref]
     assert to_gray_u8(twelve).max() == gray.max()
+
+
+def test_a_tag_expected_out_of_view_does_not_trigger_the_whole_frame_search() -> None:
+    cam = camera()
+    sc = tag_scene(cam, 50)
+    img = render(sc, 2)
+    ids = [t.tag_id for t in sc.tags]
+    exact = {
+        i: expected_corners_px(cam, T_camera_tag(sc, "c", i, np.eye(4), 0.0), SIZE_M) for i in ids
+    }
+    exact[ids[1]] = exact[ids[1]] + [2000.0, 0.0]
+    dets = detect_tags(img, cam, size_m=SIZE_M, expected_px=exact)
+    assert [(d.tag_id, d.from_roi) for d in dets] == [(ids[0], True)]

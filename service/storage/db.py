@@ -18,6 +18,7 @@ from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
+from service.alerts.policy import AlertPolicy
 from service.storage.uow import UnitOfWork
 
 #: Milliseconds a SQLite writer waits for the lock before giving up.
@@ -65,10 +66,14 @@ class Database:
     ``clock`` returns Unix seconds; every time the service stamps comes from it.
     """
 
-    def __init__(self, url: str, *, clock: Clock, echo: bool = False) -> None:
+    def __init__(
+        self, url: str, *, clock: Clock, echo: bool = False, alerting: AlertPolicy | None = None
+    ) -> None:
         self.url = url
         self.engine = make_engine(url, echo=echo)
         self.clock = clock
+        #: the alert sinks and rules every unit of work records alerts with
+        self.alerting = alerting or AlertPolicy()
         self._read = sessionmaker(bind=self.engine, expire_on_commit=False, autoflush=False)
         self._write = sessionmaker(
             bind=self.engine.execution_options(**{_WRITE: True}),
@@ -84,14 +89,14 @@ class Database:
     def write(self) -> Iterator[UnitOfWork]:
         """A unit of work that may write: commits once at the end, rolls back on any error."""
         with self._write() as session, session.begin():
-            yield UnitOfWork(session, clock=self.clock)
+            yield UnitOfWork(session, clock=self.clock, alerting=self.alerting)
 
     @contextmanager
     def read(self) -> Iterator[UnitOfWork]:
         """A read-only unit of work (rolled back at the end)."""
         with self._read() as session:
             try:
-                yield UnitOfWork(session, clock=self.clock)
+                yield UnitOfWork(session, clock=self.clock, alerting=self.alerting)
             finally:
                 session.rollback()
 

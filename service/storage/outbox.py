@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager
 from datetime import UTC, datetime
+from typing import TYPE_CHECKING
 
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
@@ -22,9 +23,11 @@ from sqlalchemy.orm import Session
 from service.alerts.delivery import OutboxEntry
 from service.alerts.events import AlertEvent
 from service.alerts.rules import Alert, AlertKind, Severity
-from service.storage.db import Database
 from service.storage.tables import Alert as AlertRow
 from service.storage.tables import AlertSink, OutboxEvent
+
+if TYPE_CHECKING:
+    from service.storage.db import Database
 
 #: the longest error text kept per row
 MAX_ERROR_CHARS = 2000

@@ -17,10 +17,19 @@ from service.storage.tables import Activation, CalibrationVersion
 
 
 class CalibrationRepository:
-    def __init__(self, session: Session, rigs: RigRepository, clock: Callable[[], float]) -> None:
+    def __init__(
+        self,
+        session: Session,
+        rigs: RigRepository,
+        clock: Callable[[], float],
+        *,
+        on_activated: Callable[[VersionRecord], object] | None = None,
+    ) -> None:
         self.s = session
         self.rigs = rigs
         self.clock = clock
+        #: called in the activation's transaction once a version became active (alerts hook)
+        self.on_activated = on_activated
 
     def create(
         self,
@@ -121,7 +130,10 @@ class CalibrationRepository:
             )
         )
         self.s.flush()
-        return _record(target)
+        record = _record(target)
+        if self.on_activated is not None:
+            self.on_activated(record)
+        return record
 
     def reject(
         self, rig_id: str, version_id: int, *, validation: dict[str, Any] | None = None

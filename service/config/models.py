@@ -415,6 +415,17 @@ class Settings(_Model):
     auth: AuthConfig = Field(default_factory=AuthConfig)
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
     ingest: IngestConfig = Field(default_factory=IngestConfig)
+    #: where operators reach this service; alerts link to it (status page, episodes)
+    public_url: str = "http://127.0.0.1:8000"
+
+    @field_validator("public_url")
+    @classmethod
+    def _http_url(cls, v: str) -> str:
+        if not (v.startswith(("http://", "https://")) and len(v) > len("https://")):
+            raise PydanticCustomError(
+                "bad_public_url", "public_url must be an http:// or https:// URL"
+            )
+        return v.rstrip("/")
 
     @field_validator("database_url")
     @classmethod

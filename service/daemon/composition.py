@@ -11,9 +11,16 @@ from pathlib import Path
 
 from fastapi import FastAPI
 
+from service.alerts.policy import AlertPolicy
 from service.api import create_app
 from service.config import RigConfig, Settings, load_settings
+from service.daemon.alerting import Alerting, build_alerting
+from service.daemon.analysis import EpisodeAnalyzer
+from service.daemon.pipeline import FrameCollectors, Pipeline
+from service.daemon.scheduler import JobScheduler, default_scheduler
+from service.recalibration.collector import FrameCollectors as RecalibrationCollectors
 from service.storage import CameraRecord, Database, RigRecord, upgrade
+from service.storage.spool import Spool
 
 log = logging.getLogger("calwatch.daemon")
 
@@ -25,8 +32,18 @@ class Daemon:
     settings: Settings
     db: Database
     app: FastAPI
+    #: the one job scheduler (alert delivery; recalibration adds its cron jobs): started and
+    #: stopped with the app
+    scheduler: JobScheduler
+    alerting: Alerting
+    #: the ingest queue and detection pool (started with the app, stopped with it)
+    pipeline: Pipeline | None = None
 
     def close(self) -> None:
+        self.scheduler.shutdown()
+        self.alerting.close()
+        if self.pipeline is not None:
+            self.pipeline.stop()
         self.db.dispose()
 
 
@@ -56,7 +73,7 @@ SQLITE_WAL_FIXED = (3, 52, 0)
 
 def open_database(settings: Settings, *, clock: Callable[[], float] = time.time) -> Database:
     """Connect, apply pending migrations and sync the configured rigs."""
-    db = Database(settings.database_url, clock=clock)
+    db = Database(settings.database_url, clock=clock, alerting=AlertPolicy.from_settings(settings))
     if db.dialect == "sqlite" and sqlite3.sqlite_version_info < SQLITE_WAL_FIXED:
         log.warning(
             "SQLite %s predates the WAL-reset fix of 3.52.0 (a rare corruption under concurrent "
@@ -69,13 +86,49 @@ def open_database(settings: Settings, *, clock: Callable[[], float] = time.time)
     return db
 
 
-def build(settings: Settings, *, clock: Callable[[], float] = time.time) -> Daemon:
-    """Everything the daemon runs, from one settings object."""
+def build(
+    settings: Settings,
+    *,
+    clock: Callable[[], float] = time.time,
+    scheduler: JobScheduler | None = None,
+) -> Daemon:
+    """Everything the daemon runs, from one settings object.
+
+    ``scheduler``: default :func:`~service.daemon.scheduler.default_scheduler` (APScheduler on
+    the wall clock; on an injected clock, a manual one that runs jobs only when told).
+    """
     Path(settings.spool_dir).mkdir(parents=True, exist_ok=True)
     db = open_database(settings, clock=clock)
     app = create_app(settings=settings, db=db)
+    jobs = scheduler or default_scheduler(clock)
+    alerting = build_alerting(settings, db, jobs, clock=clock)
+    alerting.check_coverage([r.id for r in settings.rigs])
+    app.state.scheduler = jobs
+    app.router.on_startup.append(jobs.start)
+    app.router.on_shutdown.append(jobs.shutdown)
+    pipeline = build_pipeline(settings, db, collectors=RecalibrationCollectors())
+    app.state.ingest = pipeline
+    app.state.collectors = pipeline.collectors
+    app.router.on_startup.append(pipeline.start)
+    app.router.on_shutdown.append(pipeline.stop)
     log.info("calwatch ready: %d rig(s) on %s", len(settings.rigs), db.dialect)
-    return Daemon(settings=settings, db=db, app=app)
+    return Daemon(
+        settings=settings,
+        db=db,
+        app=app,
+        scheduler=jobs,
+        alerting=alerting,
+        pipeline=pipeline,
+    )
+
+
+def build_pipeline(
+    settings: Settings, db: Database, *, collectors: FrameCollectors | None = None
+) -> Pipeline:
+    """The spool, the episode analyzer and the ingest pipeline over ``db`` (not started)."""
+    spool = Spool(settings.spool_dir, min_free_bytes=settings.ingest.min_free_bytes)
+    analyzer = EpisodeAnalyzer(settings=settings, db=db, spool=spool)
+    return Pipeline(settings=settings, db=db, spool=spool, analyzer=analyzer, collectors=collectors)
 
 
 def build_from_file(

@@ -13,6 +13,11 @@ from service.storage.outbox import OutboxRepository
 from service.storage.records import VersionRecord
 from service.storage.repos.alerts import AlertRepository
 from service.storage.repos.calibrations import CalibrationRepository
+from service.storage.repos.detections import DetectionRepository
+from service.storage.repos.frames import FrameRepository
+from service.storage.repos.metrics import MetricRepository
+from service.storage.repos.robot_states import RobotStateRepository
+from service.storage.repos.status import StatusRepository
 from service.storage.repos.episodes import EpisodeRepository
 from service.storage.repos.gate import GateReader
 from service.storage.repos.jobs import JobRepository
@@ -38,6 +43,11 @@ class UnitOfWork:
         self.episodes = EpisodeRepository(session, self.rigs, clock)
         self.gate = GateReader(session)
         self.jobs = JobRepository(session, self.rigs, clock)
+        self.frames = FrameRepository(session)
+        self.detections = DetectionRepository(session)
+        self.robot_states = RobotStateRepository(session)
+        self.metrics = MetricRepository(session)
+        self.status = StatusRepository(session)
         #: sinks and rule settings of the alerts this unit of work records
         self.alerting = alerting or AlertPolicy()
         self.alerts = AlertRepository(session)

@@ -1,0 +1,173 @@
+"""Frame ingest: ``POST /v1/rigs/{rig}/frames`` (multipart ``meta`` JSON + ``image``).
+
+The body is read as it streams in and refused (413) as soon as it passes
+``ingest.max_body_bytes`` (or at once when its Content-Length says so), so a 60 MB upload is
+never held. The frame's bytes then go to the ingest pipeline in a worker thread (the spool's
+fsync must not block the event loop); its errors are the API's (404, 413, 415, 422, 429, 507).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import AsyncGenerator
+from typing import Any, Protocol
+
+from fastapi import APIRouter, Request
+from fastapi.responses import JSONResponse
+from starlette.concurrency import run_in_threadpool
+from starlette.datastructures import UploadFile
+from starlette.formparsers import MultiPartException, MultiPartParser
+
+from service.api.auth import role
+from service.api.context import RigId
+from service.errors import BadInput, PayloadTooLarge, Unavailable, UnsupportedMediaType
+
+router = APIRouter(prefix="/v1/rigs/{rig}", tags=["ingest"])
+
+_EPISODE = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
+_META_KEYS = {"camera_id", "timestamp", "episode_id", "frame_id"}
+
+
+class FrameAckLike(Protocol):
+    @property
+    def frame_id(self) -> str: ...
+    @property
+    def status(self) -> str: ...
+
+
+class Ingest(Protocol):
+    """What the frames endpoint needs of the daemon's pipeline."""
+
+    def accept(self, rig_id: str, meta: Any, data: bytes) -> FrameAckLike: ...
+
+    def meta(
+        self, camera_id: str, timestamp: float, episode_id: str | None, frame_id: str | None
+    ) -> Any: ...
+
+
+def ingest_of(request: Request) -> Ingest:
+    ing: Ingest | None = getattr(request.app.state, "ingest", None)
+    if ing is None:
+        raise Unavailable("frame ingest is not running in this process (start calwatch serve)")
+    return ing
+
+
+def _limit(request: Request) -> int:
+    limit: int = request.app.state.ctx.settings.ingest.max_body_bytes
+    return limit
+
+
+def _too_large(limit: int) -> PayloadTooLarge:
+    return PayloadTooLarge(
+        f"the request body exceeds {limit} bytes (ingest.max_body_bytes); send one frame of "
+        "at most that size per request",
+        details={"max_body_bytes": limit},
+    )
+
+
+def _parse_meta(raw: str | bytes) -> dict[str, Any]:
+    try:
+        meta = json.loads(raw)
+    except (ValueError, UnicodeDecodeError) as e:
+        raise BadInput(f"the meta part is not valid JSON ({e}); send a JSON object") from None
+    if not isinstance(meta, dict):
+        raise BadInput("the meta part must be a JSON object with camera_id and timestamp")
+    extra = sorted(set(meta) - _META_KEYS)
+    if extra:
+        raise BadInput(
+            f"meta has unknown keys {extra}; it takes {sorted(_META_KEYS)}",
+            details={"unknown": extra},
+        )
+    cam = meta.get("camera_id")
+    if not isinstance(cam, str) or not cam:
+        raise BadInput("meta.camera_id must be the id of one of the rig's cameras")
+    ts = meta.get("timestamp")
+    if isinstance(ts, bool) or not isinstance(ts, int | float) or not math.isfinite(ts):
+        raise BadInput(
+            "meta.timestamp must be a finite number of seconds in robot time",
+            details={"timestamp": str(ts)},
+        )
+    ep = meta.get("episode_id")
+    if ep is not None and (not isinstance(ep, str) or not _EPISODE.match(ep)):
+        raise BadInput(f"meta.episode_id must match {_EPISODE.pattern}")
+    fid = meta.get("frame_id")
+    if fid is not None and (not isinstance(fid, str) or not _EPISODE.match(fid)):
+        raise BadInput(f"meta.frame_id must match {_EPISODE.pattern} (an idempotency key)")
+    return {"camera_id": cam, "timestamp": float(ts), "episode_id": ep, "frame_id": fid}
+
+
+@router.post(
+    "/frames",
+    status_code=202,
+    **role("ingest"),
+    responses={
+        413: {"description": "body or image too large"},
+        415: {"description": "not multipart, or an image that is neither PNG nor JPEG"},
+        429: {"description": "the detection queue is full (Retry-After)"},
+        507: {"description": "the spool's disk is full"},
+    },
+)
+async def post_frame(request: Request, rig: RigId) -> JSONResponse:
+    """One camera frame: multipart ``meta`` (JSON) and ``image`` (PNG or JPEG).
+
+    ``meta``: ``camera_id``, ``timestamp`` (robot time, s), optional ``episode_id`` (else the
+    episode recording at that time) and ``frame_id`` (an idempotency key). Answers
+    ``{"frame_id", "status": "queued" | "sampled_out"}``.
+    """
+    ingest = ingest_of(request)
+    ctype = request.headers.get("content-type", "")
+    if not ctype.lower().startswith("multipart/form-data"):
+        raise UnsupportedMediaType(
+            "send the frame as multipart/form-data with parts meta (JSON) and image",
+            details={"content_type": ctype},
+        )
+    limit = _limit(request)
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        raise _too_large(limit)
+
+    async def body() -> AsyncGenerator[bytes, None]:
+        n = 0
+        async for chunk in request.stream():
+            n += len(chunk)
+            if n > limit:
+                raise _too_large(limit)
+            yield chunk
+
+    try:
+        form = await MultiPartParser(
+            request.headers, body(), max_files=1, max_fields=1, max_part_size=64 * 1024
+        ).parse()
+    except MultiPartException as e:
+        raise BadInput(
+            f"the multipart body cannot be read ({e.message}); send parts meta and image"
+        ) from None
+    try:
+        meta_part = form.get("meta")
+        image_part = form.get("image")
+        if meta_part is None:
+            raise BadInput("the meta part is missing (JSON: camera_id, timestamp, ...)")
+        if image_part is None:
+            raise BadInput("the image part is missing (a PNG or JPEG file)")
+        if isinstance(meta_part, UploadFile):
+            raw: str | bytes = await meta_part.read()
+        else:
+            raw = meta_part
+        meta = _parse_meta(raw)
+        if isinstance(image_part, UploadFile):
+            data = await image_part.read()
+        else:
+            data = image_part.encode("latin-1", errors="replace")
+    finally:
+        await form.close()
+    if not data:
+        raise BadInput("the image part is empty; send the encoded PNG or JPEG bytes")
+    ack = await run_in_threadpool(
+        ingest.accept,
+        rig,
+        ingest.meta(meta["camera_id"], meta["timestamp"], meta["episode_id"], meta["frame_id"]),
+        data,
+    )
+    return JSONResponse({"frame_id": ack.frame_id, "status": ack.status}, status_code=202)

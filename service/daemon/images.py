@@ -1,0 +1,89 @@
+"""Encoded frames: what kind they are and how large, from the header, before any decoding."""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from service.errors import InvalidImage, PayloadTooLarge, UnsupportedMediaType
+from service.vision.apriltag import to_gray_u8
+
+_PNG = b"\x89PNG\r\n\x1a\n"
+_JPEG = b"\xff\xd8\xff"
+#: JPEG start-of-frame markers (baseline, progressive, lossless...; not DHT/JPG/DAC).
+_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ImageHeader:
+    media_type: str
+    ext: str
+    width: int
+    height: int
+
+
+def image_header(data: bytes, *, max_side_px: int) -> ImageHeader:
+    """Kind and size of a PNG or JPEG: 415 for another kind, 422 for a broken header, 413 for
+    a side over ``max_side_px`` (checked before decoding, so no decompression bomb is opened)."""
+    if data.startswith(_PNG):
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            raise InvalidImage("the PNG is truncated or has no IHDR chunk; send the whole file")
+        w, h = struct.unpack(">II", data[16:24])
+        head = ImageHeader(media_type="image/png", ext="png", width=w, height=h)
+    elif data.startswith(_JPEG):
+        head = _jpeg_header(data)
+    else:
+        raise UnsupportedMediaType(
+            "the image part is neither PNG nor JPEG (by its first bytes); send PNG or JPEG, "
+            "8- or 16-bit, gray or colour",
+            details={"first_bytes": data[:8].hex()},
+        )
+    if head.width < 8 or head.height < 8:
+        raise InvalidImage(
+            f"the image is {head.width}x{head.height} px; a frame needs at least 8x8 px",
+            details={"width": head.width, "height": head.height},
+        )
+    if max(head.width, head.height) > max_side_px:
+        raise PayloadTooLarge(
+            f"the image is {head.width}x{head.height} px; sides up to {max_side_px} px are "
+            "accepted (ingest.max_image_side_px)",
+            details={"width": head.width, "height": head.height, "max_side_px": max_side_px},
+        )
+    return head
+
+
+def _jpeg_header(data: bytes) -> ImageHeader:
+    i = 2
+    n = len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            break
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+        if marker in _SOF:
+            if i + 9 > n:
+                break
+            h, w = struct.unpack(">HH", data[i + 5 : i + 9])
+            return ImageHeader(media_type="image/jpeg", ext="jpg", width=w, height=h)
+        i += 2 + length
+    raise InvalidImage("the JPEG is truncated or has no frame header (SOF); send the whole file")
+
+
+def decode_gray(data: bytes) -> NDArray[np.uint8]:
+    """8-bit gray from PNG/JPEG bytes of any depth and channel count; 422 when it won't decode."""
+    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None or img.size == 0:
+        raise InvalidImage(
+            "the image bytes do not decode (corrupt or truncated); send a valid PNG or JPEG"
+        )
+    return to_gray_u8(img)

@@ -1,0 +1,443 @@
+"""Flows 1 and 2 of ARCHITECTURE.md: frames in, spooled, queued, detected, stored compactly.
+
+:meth:`Pipeline.accept` is what ``POST /v1/rigs/{rig}/frames`` calls (in a worker thread of the
+server): validate, offer the frame to a collecting recalibration, sample by timestamp, decode,
+reserve a queue slot (429 when none is free), write the image to the spool (fsync) and its row,
+and only then answer ``queued``. A pool of detection threads (OpenCV and libapriltag release the
+GIL) takes queued frames, detects the fixed tags through the pinned calibration (inside the
+regions where the references put them, for fixed cameras), stores the detections and, for an
+ended episode whose last frame this was, lets :class:`~service.daemon.analysis.EpisodeAnalyzer`
+run. At start every frame still ``queued`` in the database is queued again.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import threading
+import time
+import uuid
+from collections import deque
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy.exc import IntegrityError
+
+from service.calibration.model import PARENT_BASE, PARENT_EE, CameraCalibration, TagReference
+from service.config import CameraConfig, RigConfig, Settings
+from service.daemon.analysis import EpisodeAnalyzer, tag_json
+from service.daemon.images import decode_gray, image_header
+from service.errors import BadInput, CalwatchError, NotFound, QueueFull
+from service.monitoring.led import LedRegion, led_intensity
+from service.storage import Database
+from service.storage.repos.frames import EpisodeRef
+from service.storage.spool import Spool
+from service.vision.apriltag import DetectorConfig, TagDetection, detect_tags, expected_corners_px
+
+log = logging.getLogger("calwatch.pipeline")
+
+Gray = NDArray[np.uint8]
+#: Decoded images kept in memory for the first this many queued frames (the rest are re-read
+#: from the spool), so that a full queue of 720p frames does not hold gigabytes.
+IN_MEMORY_FRAMES = 64
+#: A robot state this close in time places the ee tag (and a wrist camera's tags) for the
+#: predicted-region search.
+FK_MATCH_S = 0.05
+
+
+class FrameCollectors(Protocol):
+    """A recalibration's frame intake (``service.recalibration.collector.FrameCollectors``)."""
+
+    def wants(self, rig_id: str, camera_id: str, timestamp_s: float) -> bool: ...
+
+    def offer(self, rig_id: str, camera_id: str, timestamp_s: float, image_gray: Gray) -> None: ...
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FrameMeta:
+    """The ``meta`` part of a frame upload, validated."""
+
+    camera_id: str
+    timestamp: float
+    episode_id: str | None = None
+    frame_id: str | None = None
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FrameAck:
+    frame_id: str
+    status: str  # queued | sampled_out
+
+
+class _Sampler:
+    """Per (rig, camera): keep a frame when its timestamp is a period past the last kept one.
+
+    Judged by timestamps, not arrival; a timestamp that goes back (a new recording, a clock
+    reset) starts over. Frames are kept a tenth of a period early, absorbing capture jitter.
+    """
+
+    def __init__(self, last: dict[tuple[str, str], float]) -> None:
+        self._last = dict(last)
+        self._lock = threading.Lock()
+
+    def wants(self, key: tuple[str, str], t_s: float, hz: float) -> bool:
+        with self._lock:
+            last = self._last.get(key)
+        period = 1.0 / hz
+        return last is None or t_s < last - period or t_s - last >= 0.9 * period
+
+    def kept(self, key: tuple[str, str], t_s: float) -> None:
+        with self._lock:
+            last = self._last.get(key)
+            if last is None or t_s > last or t_s < last - 1.0:
+                self._last[key] = t_s
+
+
+class Pipeline:
+    """The ingest queue and its detection pool; :meth:`start` / :meth:`stop` run it."""
+
+    def __init__(
+        self,
+        *,
+        settings: Settings,
+        db: Database,
+        spool: Spool,
+        analyzer: EpisodeAnalyzer,
+        collectors: FrameCollectors | None = None,
+        workers: int | None = None,
+        detector: DetectorConfig | None = None,
+    ) -> None:
+        self.settings = settings
+        self.db = db
+        self.spool = spool
+        self.analyzer = analyzer
+        self.collectors = collectors
+        self.capacity = settings.ingest.queue_size
+        self.n_workers = workers or settings.ingest.workers or os.cpu_count() or 1
+        self.detector = detector or DetectorConfig(
+            family=next((r.fixed_tags.family for r in settings.rigs if r.fixed_tags), "tag36h11")
+        )
+        self._items: deque[tuple[int, Gray | None]] = deque()
+        self._cv = threading.Condition()
+        self._pending = 0  # queued or being detected
+        self._busy = 0
+        self._stopping = False
+        self._threads: list[threading.Thread] = []
+        self._rate_s = 0.05  # running mean of seconds per frame, for Retry-After
+        with db.read() as uow:
+            self._sampler = _Sampler(uow.frames.last_kept())
+
+    # -- lifecycle ----------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Re-queue spooled frames, sweep orphan files, start the detection threads."""
+        with self.db.read() as uow:
+            queued = uow.frames.queued()
+            paths = uow.frames.spool_paths()
+        removed = self.spool.sweep(paths)
+        if removed:
+            log.info("spool: removed %d files no frame row references", removed)
+        with self._cv:
+            for pk in queued:
+                self._items.append((pk, None))
+            self._pending += len(queued)
+        if queued:
+            log.info("re-queued %d spooled frames acknowledged before the restart", len(queued))
+        self._stopping = False
+        for i in range(self.n_workers):
+            t = threading.Thread(target=self._work, name=f"calwatch-detect-{i}", daemon=True)
+            t.start()
+            self._threads.append(t)
+        self.analyzer.start()
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Stop taking frames off the queue; frames still queued stay spooled for next start."""
+        with self._cv:
+            self._stopping = True
+            self._cv.notify_all()
+        for t in self._threads:
+            t.join(timeout_s)
+        self._threads.clear()
+        self.analyzer.stop()
+
+    def drain(self, timeout_s: float = 60.0) -> bool:
+        """Wait until every queued frame is processed and pending analyses ran (tests, demo)."""
+        deadline = time.monotonic() + timeout_s
+        with self._cv:
+            while self._pending > 0:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return False
+                self._cv.wait(left)
+        self.analyzer.run_pending()
+        return True
+
+    @property
+    def pending(self) -> int:
+        return self._pending
+
+    # -- ingest (the frames endpoint) ---------------------------------------------------------
+
+    def meta(
+        self, camera_id: str, timestamp: float, episode_id: str | None, frame_id: str | None
+    ) -> FrameMeta:
+        return FrameMeta(
+            camera_id=camera_id, timestamp=timestamp, episode_id=episode_id, frame_id=frame_id
+        )
+
+    def accept(self, rig_id: str, meta: FrameMeta, data: bytes) -> FrameAck:
+        """Take one frame; raises the API's errors (404, 413, 415, 422, 429, 507)."""
+        rig = self.settings.rig(rig_id)
+        if rig is None:
+            raise NotFound(
+                f"no rig {rig_id!r}; GET /v1/rigs lists the configured rigs",
+                details={"rig_id": rig_id},
+            )
+        cam = rig.camera(meta.camera_id)
+        if cam is None:
+            raise NotFound(
+                f"rig {rig_id!r} has no camera {meta.camera_id!r}; "
+                f"its cameras: {', '.join(c.id for c in rig.cameras)}",
+                details={"rig_id": rig_id, "camera_id": meta.camera_id},
+            )
+        if not math.isfinite(meta.timestamp):
+            raise BadInput(
+                "meta.timestamp must be a finite number of seconds in robot time",
+                details={"timestamp": str(meta.timestamp)},
+            )
+        if meta.frame_id is not None:
+            with self.db.read() as uow:
+                seen = uow.frames.by_uid(rig_id, meta.frame_id)
+            if seen is not None:
+                return FrameAck(frame_id=seen.frame_uid, status="queued")
+        head = image_header(data, max_side_px=self.settings.ingest.max_image_side_px)
+        gray: Gray | None = None
+        if self.collectors is not None and self.collectors.wants(rig_id, cam.id, meta.timestamp):
+            gray = decode_gray(data)
+            self.collectors.offer(rig_id, cam.id, meta.timestamp, gray)
+        uid = meta.frame_id or uuid.uuid4().hex
+        key = (rig_id, cam.id)
+        if not self._sampler.wants(key, meta.timestamp, rig.monitoring.sample_hz):
+            return FrameAck(frame_id=uid, status="sampled_out")
+        if gray is None:
+            gray = decode_gray(data)
+        episode = self._episode_of(rig_id, meta)
+        self._reserve()
+        try:
+            rel = self.spool.write(rig_id, cam.id, data, head.ext)
+            try:
+                with self.db.write() as uow:
+                    pk = uow.frames.add(
+                        rig_id=rig_id,
+                        camera_id=cam.id,
+                        frame_uid=uid,
+                        episode_pk=episode.pk if episode else None,
+                        timestamp=meta.timestamp,
+                        status="queued",
+                        spool_path=rel,
+                        media_type=head.media_type,
+                        received_at=uow.now(),
+                    )
+            except IntegrityError:
+                # the same frame_id arrived twice at once: the other request acknowledged it
+                self.spool.delete(rel)
+                self._release()
+                return FrameAck(frame_id=uid, status="queued")
+            except BaseException:
+                self.spool.delete(rel)
+                raise
+        except BaseException:
+            self._release()
+            raise
+        self._sampler.kept(key, meta.timestamp)
+        with self._cv:
+            self._items.append((pk, gray if len(self._items) < IN_MEMORY_FRAMES else None))
+            self._cv.notify()
+        return FrameAck(frame_id=uid, status="queued")
+
+    def _episode_of(self, rig_id: str, meta: FrameMeta) -> EpisodeRef | None:
+        with self.db.read() as uow:
+            if meta.episode_id is None:
+                return uow.frames.episode_at(rig_id, meta.timestamp)
+            ep = uow.frames.episode(rig_id, meta.episode_id)
+        if ep is None:
+            raise NotFound(
+                f"rig {rig_id!r} has no episode {meta.episode_id!r}; start it first "
+                f"(POST /v1/rigs/{rig_id}/episodes) or leave episode_id out",
+                details={"rig_id": rig_id, "episode_id": meta.episode_id},
+            )
+        return ep
+
+    def _reserve(self) -> None:
+        with self._cv:
+            if self._pending >= self.capacity:
+                wait_s = max(1.0, self._pending * self._rate_s / self.n_workers)
+                raise QueueFull(
+                    f"the detection queue is full ({self._pending} frames); retry after "
+                    f"{wait_s:.0f} s or send fewer frames per second",
+                    retry_after_s=wait_s,
+                )
+            self._pending += 1
+
+    def _release(self) -> None:
+        with self._cv:
+            self._pending -= 1
+            self._cv.notify_all()
+
+    # -- detection ----------------------------------------------------------------------------
+
+    def _work(self) -> None:
+        while True:
+            with self._cv:
+                while not self._items and not self._stopping:
+                    self._cv.wait()
+                if self._stopping:
+                    return
+                pk, gray = self._items.popleft()
+                self._busy += 1
+            t0 = time.perf_counter()
+            try:
+                episode_pk = self.process(pk, gray)
+            except Exception:
+                log.exception("frame %d: detection failed", pk)
+                episode_pk = None
+            finally:
+                dt = time.perf_counter() - t0
+                with self._cv:
+                    self._busy -= 1
+                    self._rate_s = 0.9 * self._rate_s + 0.1 * dt
+            self._release()
+            if episode_pk is not None:
+                self.analyzer.notify(episode_pk)
+
+    def process(self, pk: int, gray: Gray | None = None) -> int | None:
+        """Detect one spooled frame and store its detections; returns its episode's key."""
+        with self.db.read() as uow:
+            frame = uow.frames.get(pk)
+            if frame is None or frame.status != "queued":
+                return None
+            episode = uow.frames.episode_by_pk(frame.episode_pk) if frame.episode_pk else None
+            version_id = (
+                episode.calibration_version
+                if episode is not None
+                else (v.id if (v := uow.calibrations.active(frame.rig_id)) else None)
+            )
+            version = (
+                uow.calibrations.get(frame.rig_id, version_id) if version_id is not None else None
+            )
+            refs = list(version.tag_references) if version else []
+            if version is not None:
+                refs += uow.metrics.references([version.id])[version.id]
+            rig = self.settings.rig(frame.rig_id)
+            cam_cfg = rig.camera(frame.camera_id) if rig else None
+            T_base_ee = uow.robot_states.nearest(frame.rig_id, frame.timestamp, FK_MATCH_S)
+        error: str | None = None
+        data: dict[str, Any] = {"tags": []}
+        try:
+            if gray is None:
+                if frame.spool_path is None:
+                    raise BadInput("the frame's spooled image is gone")
+                gray = decode_gray(self.spool.read(frame.spool_path))
+            cal = version.camera(frame.camera_id) if version else None
+            if rig is None or cam_cfg is None:
+                data["reason"] = "camera_not_configured"
+            elif cal is None:
+                data["reason"] = "camera_not_calibrated"
+            else:
+                dets = self._detect(gray, rig, cal, refs, T_base_ee)
+                data["tags"] = [tag_json(d) for d in dets]
+            if rig is not None and cam_cfg is not None:
+                led = _led(gray, rig, cam_cfg)
+                if led is not None:
+                    data["led"] = led
+        except (CalwatchError, OSError, ValueError) as e:
+            error = f"{type(e).__name__}: {e}"
+            log.warning("frame %d of %s/%s: %s", pk, frame.rig_id, frame.camera_id, error)
+        # the image stays until its episode's verdict (kept for flagged episodes)
+        drop = frame.episode_pk is None
+        with self.db.write() as uow:
+            if error is None:
+                uow.detections.add(
+                    frame_pk=pk,
+                    rig_id=frame.rig_id,
+                    camera_id=frame.camera_id,
+                    episode_pk=frame.episode_pk,
+                    timestamp=frame.timestamp,
+                    data=data,
+                    now=uow.now(),
+                )
+            uow.frames.finish(pk, now=uow.now(), error=error, drop_image=drop)
+        if drop and frame.spool_path:
+            self.spool.delete(frame.spool_path)
+        return frame.episode_pk
+
+    def _detect(
+        self,
+        gray: Gray,
+        rig: RigConfig,
+        cal: CameraCalibration,
+        refs: list[TagReference],
+        T_base_ee: NDArray[np.float64] | None,
+    ) -> list[TagDetection]:
+        model = cal.intrinsics
+        h, w = gray.shape
+        if (w, h) != (model.width, model.height):
+            model = model.scaled(w, h)
+        sizes: dict[int, float] = {}
+        places: dict[int, NDArray[np.float64]] = {}
+        if rig.fixed_tags is not None:
+            sizes.update(dict.fromkeys(rig.fixed_tags.ids, rig.fixed_tags.size))
+            places = _fixed_tag_places(rig, cal, refs)
+        if rig.ee_tag is not None:
+            sizes[rig.ee_tag.id] = rig.ee_tag.size
+        T_base_cam: NDArray[np.float64] | None = None
+        if cal.parent == PARENT_BASE:
+            T_base_cam = cal.T_parent_camera
+        elif cal.parent == PARENT_EE and T_base_ee is not None:
+            T_base_cam = T_base_ee @ cal.T_parent_camera
+        expected: dict[int, NDArray[np.float64]] = {}
+        if T_base_cam is not None:
+            T_cam_base = np.linalg.inv(T_base_cam)
+            for tag_id, T_base_tag in places.items():
+                expected[tag_id] = expected_corners_px(
+                    model, T_cam_base @ T_base_tag, sizes[tag_id]
+                )
+            if rig.ee_tag is not None and T_base_ee is not None and cal.parent == PARENT_BASE:
+                T_base_tag = T_base_ee @ rig.ee_tag.T_ee_tag.T()
+                expected[rig.ee_tag.id] = expected_corners_px(
+                    model, T_cam_base @ T_base_tag, rig.ee_tag.size
+                )
+        expected = {k: v for k, v in expected.items() if np.all(np.isfinite(v))}
+        return detect_tags(
+            gray, model, size_m=sizes, cfg=self.detector, expected_px=expected or None
+        )
+
+
+def _fixed_tag_places(
+    rig: RigConfig, cal: CameraCalibration, refs: list[TagReference]
+) -> dict[int, NDArray[np.float64]]:
+    """Where each fixed tag should be (T_base_tag): this camera's reference, else the rig-wide
+    one, else the configured nominal place."""
+    assert rig.fixed_tags is not None
+    out: dict[int, NDArray[np.float64]] = {}
+    for tag_id, pose in rig.fixed_tags.nominal.items():
+        out[tag_id] = pose.T()
+    for r in refs:
+        if r.camera_id is None and r.tag_id in rig.fixed_tags.ids:
+            out[r.tag_id] = r.T_base_tag
+    for r in refs:
+        if r.camera_id == cal.camera_id and r.tag_id in rig.fixed_tags.ids:
+            out[r.tag_id] = r.T_base_tag
+    return out
+
+
+def _led(gray: Gray, rig: RigConfig, cam: CameraConfig) -> float | None:
+    region = rig.monitoring.led_regions.get(cam.id)
+    if region is None:
+        return None
+    return led_intensity(
+        gray, LedRegion(x=region.x, y=region.y, width=region.width, height=region.height)
+    )

@@ -1,0 +1,231 @@
+"""The spool index: one row per acknowledged frame, and the episode a frame belongs to."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime
+
+from sqlalchemy import func, select, update
+from sqlalchemy.orm import Session
+
+from service.storage.tables import Episode, Frame
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class FrameRecord:
+    pk: int
+    rig_id: str
+    camera_id: str
+    frame_uid: str
+    episode_pk: int | None
+    timestamp: float
+    status: str
+    spool_path: str | None
+    media_type: str | None
+    purpose: str
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class EpisodeRef:
+    """What the pipeline needs of an episode: its key, pinned version and whether it ended."""
+
+    pk: int
+    rig_id: str
+    episode_id: str
+    started_at: float
+    ended_at: float | None
+    calibration_version: int | None
+    status: str
+
+    @property
+    def ended(self) -> bool:
+        return self.ended_at is not None
+
+
+class FrameRepository:
+    def __init__(self, session: Session) -> None:
+        self.s = session
+
+    def add(
+        self,
+        *,
+        rig_id: str,
+        camera_id: str,
+        frame_uid: str,
+        episode_pk: int | None,
+        timestamp: float,
+        status: str,
+        spool_path: str | None,
+        media_type: str | None,
+        received_at: datetime,
+        purpose: str = "monitor",
+    ) -> int:
+        row = Frame(
+            rig_id=rig_id,
+            camera_id=camera_id,
+            frame_uid=frame_uid,
+            episode_pk=episode_pk,
+            timestamp=timestamp,
+            status=status,
+            spool_path=spool_path,
+            media_type=media_type,
+            purpose=purpose,
+            received_at=received_at,
+        )
+        self.s.add(row)
+        self.s.flush()
+        return row.id
+
+    def by_uid(self, rig_id: str, frame_uid: str) -> FrameRecord | None:
+        row = self.s.scalars(
+            select(Frame).where(Frame.rig_id == rig_id, Frame.frame_uid == frame_uid)
+        ).first()
+        return None if row is None else _record(row)
+
+    def get(self, pk: int) -> FrameRecord | None:
+        row = self.s.get(Frame, pk)
+        return None if row is None else _record(row)
+
+    def finish(
+        self, pk: int, *, now: datetime, error: str | None = None, drop_image: bool = False
+    ) -> None:
+        """Mark a frame processed (``failed`` with ``error``); ``drop_image`` forgets its file."""
+        values: dict[str, object] = {
+            "status": "failed" if error else "processed",
+            "processed_at": now,
+            "error": error,
+        }
+        if drop_image:
+            values["spool_path"] = None
+        self.s.execute(update(Frame).where(Frame.id == pk).values(**values))
+
+    def queued(self) -> list[int]:
+        """Every frame acknowledged ``queued`` and not processed yet, oldest first."""
+        return list(
+            self.s.scalars(select(Frame.id).where(Frame.status == "queued").order_by(Frame.id))
+        )
+
+    def count_queued(self, episode_pk: int) -> int:
+        n = self.s.scalar(
+            select(func.count())
+            .select_from(Frame)
+            .where(Frame.episode_pk == episode_pk, Frame.status == "queued")
+        )
+        return int(n or 0)
+
+    def images_of_episode(self, episode_pk: int) -> list[tuple[int, str]]:
+        rows = self.s.execute(
+            select(Frame.id, Frame.spool_path).where(
+                Frame.episode_pk == episode_pk,
+                Frame.spool_path.is_not(None),
+                Frame.status != "queued",
+            )
+        )
+        return [(int(pk), str(p)) for pk, p in rows]
+
+    def expired_images(self, before: datetime) -> list[tuple[int, str]]:
+        """Kept images (of flagged episodes) received before ``before``."""
+        rows = self.s.execute(
+            select(Frame.id, Frame.spool_path).where(
+                Frame.spool_path.is_not(None),
+                Frame.status != "queued",
+                Frame.received_at < before,
+            )
+        )
+        return [(int(pk), str(p)) for pk, p in rows]
+
+    def forget_images(self, pks: Sequence[int]) -> None:
+        if pks:
+            self.s.execute(update(Frame).where(Frame.id.in_(list(pks))).values(spool_path=None))
+
+    def spool_paths(self) -> list[str]:
+        return [
+            str(p)
+            for p in self.s.scalars(select(Frame.spool_path).where(Frame.spool_path.is_not(None)))
+        ]
+
+    def last_frames(self, rig_id: str) -> dict[str, tuple[float, datetime]]:
+        """Per camera: the newest frame's robot timestamp and when the service received it."""
+        rows = self.s.execute(
+            select(Frame.camera_id, func.max(Frame.timestamp), func.max(Frame.received_at))
+            .where(Frame.rig_id == rig_id)
+            .group_by(Frame.camera_id)
+        )
+        return {str(c): (float(t), r) for c, t, r in rows}
+
+    def last_kept(self) -> dict[tuple[str, str], float]:
+        """Per (rig, camera): the newest frame timestamp taken for analysis (sampling state)."""
+        rows = self.s.execute(
+            select(Frame.rig_id, Frame.camera_id, func.max(Frame.timestamp)).group_by(
+                Frame.rig_id, Frame.camera_id
+            )
+        )
+        return {(str(r), str(c)): float(t) for r, c, t in rows}
+
+    # -- the episode of a frame -----------------------------------------------------------------
+
+    def episode(self, rig_id: str, episode_id: str) -> EpisodeRef | None:
+        row = self.s.scalars(
+            select(Episode).where(Episode.rig_id == rig_id, Episode.episode_id == episode_id)
+        ).first()
+        return None if row is None else _episode(row)
+
+    def episode_by_pk(self, pk: int) -> EpisodeRef | None:
+        row = self.s.get(Episode, pk)
+        return None if row is None else _episode(row)
+
+    def episode_at(self, rig_id: str, timestamp: float) -> EpisodeRef | None:
+        """The rig's episode whose span holds ``timestamp`` (one still recording has no end)."""
+        row = self.s.scalars(
+            select(Episode)
+            .where(
+                Episode.rig_id == rig_id,
+                Episode.started_at <= timestamp,
+                (Episode.ended_at.is_(None)) | (Episode.ended_at >= timestamp),
+            )
+            .order_by(Episode.started_at.desc())
+            .limit(1)
+        ).first()
+        return None if row is None else _episode(row)
+
+    def recording(self, rig_id: str) -> list[EpisodeRef]:
+        rows = self.s.scalars(
+            select(Episode).where(Episode.rig_id == rig_id, Episode.status == "recording")
+        )
+        return [_episode(r) for r in rows]
+
+    def awaiting_analysis(self) -> list[int]:
+        """Episodes ended but not analysed (status ``analyzing``), oldest first."""
+        return list(
+            self.s.scalars(
+                select(Episode.pk).where(Episode.status == "analyzing").order_by(Episode.pk)
+            )
+        )
+
+
+def _record(row: Frame) -> FrameRecord:
+    return FrameRecord(
+        pk=row.id,
+        rig_id=row.rig_id,
+        camera_id=row.camera_id,
+        frame_uid=row.frame_uid,
+        episode_pk=row.episode_pk,
+        timestamp=row.timestamp,
+        status=row.status,
+        spool_path=row.spool_path,
+        media_type=row.media_type,
+        purpose=row.purpose,
+    )
+
+
+def _episode(row: Episode) -> EpisodeRef:
+    return EpisodeRef(
+        pk=row.pk,
+        rig_id=row.rig_id,
+        episode_id=row.episode_id,
+        started_at=row.started_at,
+        ended_at=row.ended_at,
+        calibration_version=row.calibration_version_id,
+        status=row.status,
+    )

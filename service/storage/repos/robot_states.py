@@ -1,0 +1,56 @@
+"""Robot FK samples: bulk inserts of up to 10,000, reads by time span, retention."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy import delete, insert, select
+from sqlalchemy.orm import Session
+
+from service.storage.tables import RobotState
+
+Array = NDArray[np.float64]
+
+
+class RobotStateRepository:
+    def __init__(self, session: Session) -> None:
+        self.s = session
+
+    def add_many(self, rig_id: str, rows: Sequence[dict[str, Any]]) -> int:
+        """``rows``: ``{"timestamp", "T_base_ee" (4x4 list), "links", "episode_pk"}`` each."""
+        if not rows:
+            return 0
+        self.s.execute(insert(RobotState), [{"rig_id": rig_id, **r} for r in rows])
+        return len(rows)
+
+    def between(self, rig_id: str, t0_s: float, t1_s: float) -> tuple[Array, Array]:
+        """``(times_s (N,), T_base_ee (N, 4, 4))`` of the rig within ``[t0_s, t1_s]``, by time."""
+        rows = self.s.execute(
+            select(RobotState.timestamp, RobotState.T_base_ee)
+            .where(
+                RobotState.rig_id == rig_id,
+                RobotState.timestamp >= t0_s,
+                RobotState.timestamp <= t1_s,
+            )
+            .order_by(RobotState.timestamp, RobotState.id)
+        ).all()
+        if not rows:
+            return np.zeros(0), np.zeros((0, 4, 4))
+        t = np.array([r[0] for r in rows], dtype=np.float64)
+        T = np.array([r[1] for r in rows], dtype=np.float64).reshape(-1, 4, 4)
+        return t, T
+
+    def nearest(self, rig_id: str, t_s: float, max_gap_s: float) -> Array | None:
+        """The pose nearest ``t_s`` within ``max_gap_s`` (4, 4), or None."""
+        t, T = self.between(rig_id, t_s - max_gap_s, t_s + max_gap_s)
+        if t.size == 0:
+            return None
+        return np.asarray(T[int(np.argmin(np.abs(t - t_s)))])
+
+    def delete_before(self, t_s: float) -> int:
+        """Retention: states with a robot timestamp before ``t_s``."""
+        res = self.s.execute(delete(RobotState).where(RobotState.timestamp < t_s))
+        return int(getattr(res, "rowcount", 0) or 0)

@@ -71,11 +71,31 @@ class JobRepository:
         )
         return [_record(r) for r in rows]
 
-    def mark_running(self, job_id: int) -> JobRecord:
-        row = self._row(job_id, None)
+    def claim_next(self, *, kind: str) -> JobRecord | None:
+        """The oldest queued job of ``kind``, now ``running`` (None when none waits).
+
+        On PostgreSQL a row another daemon is claiming is skipped; SQLite writers are serial.
+        """
+        row = self.s.scalars(
+            select(Job)
+            .where(Job.kind == kind, Job.state == "queued")
+            .order_by(Job.id)
+            .limit(1)
+            .with_for_update(skip_locked=True)
+        ).first()
+        if row is None:
+            return None
         row.state = "running"
         row.started_at = self._now()
         row.error = None
+        self.s.flush()
+        return _record(row)
+
+    def requeue(self, job_id: int) -> JobRecord:
+        """A job that was running when its daemon stopped: queued again, to be re-run."""
+        row = self._row(job_id, None)
+        row.state = "queued"
+        row.started_at = None
         self.s.flush()
         return _record(row)
 

@@ -229,7 +229,8 @@ def closed_form(
             method=ROBOT_WORLD_METHODS[method],
         )
         A = make_T(_orthonormal(R_gc), np.asarray(t_gc).reshape(3))  # inv(X)
-        Z = make_T(_orthonormal(R_bw), np.asarray(t_bw).reshape(3))
+        # OpenCV's model: cTw = cTg gTb bTw, and it returns wTb ("base2world").
+        Z = invert(make_T(_orthonormal(R_bw), np.asarray(t_bw).reshape(3)))
         return invert(A), Z
     raise BadInput(f"unknown hand-eye method {method!r}; use auto or one of {', '.join(METHODS)}")
 

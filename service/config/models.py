@@ -417,6 +417,9 @@ class Settings(_Model):
     ingest: IngestConfig = Field(default_factory=IngestConfig)
     #: where operators reach this service; alerts link to it (status page, episodes)
     public_url: str = "http://127.0.0.1:8000"
+    #: when set, every version of every rig is exported here (calwatch export's layout) and
+    #: kept current on every activation
+    export_dir: str | None = None
 
     @field_validator("public_url")
     @classmethod

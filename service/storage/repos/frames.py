@@ -37,6 +37,7 @@ class EpisodeRef:
     ended_at: float | None
     calibration_version: int | None
     status: str
+    created_at: datetime
 
     @property
     def ended(self) -> bool:
@@ -228,4 +229,5 @@ def _episode(row: Episode) -> EpisodeRef:
         ended_at=row.ended_at,
         calibration_version=row.calibration_version_id,
         status=row.status,
+        created_at=row.created_at,
     )

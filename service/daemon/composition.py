@@ -15,8 +15,12 @@ from service.alerts.policy import AlertPolicy
 from service.api import create_app
 from service.config import RigConfig, Settings, load_settings
 from service.daemon.alerting import Alerting, build_alerting
+from service.daemon.analysis import EpisodeAnalyzer
+from service.daemon.pipeline import FrameCollectors, Pipeline
 from service.daemon.scheduler import JobScheduler, default_scheduler
+from service.recalibration.collector import FrameCollectors as RecalibrationCollectors
 from service.storage import CameraRecord, Database, RigRecord, upgrade
+from service.storage.spool import Spool
 
 log = logging.getLogger("calwatch.daemon")
 
@@ -32,10 +36,14 @@ class Daemon:
     #: stopped with the app
     scheduler: JobScheduler
     alerting: Alerting
+    #: the ingest queue and detection pool (started with the app, stopped with it)
+    pipeline: Pipeline | None = None
 
     def close(self) -> None:
         self.scheduler.shutdown()
         self.alerting.close()
+        if self.pipeline is not None:
+            self.pipeline.stop()
         self.db.dispose()
 
 
@@ -98,8 +106,29 @@ def build(
     app.state.scheduler = jobs
     app.router.on_startup.append(jobs.start)
     app.router.on_shutdown.append(jobs.shutdown)
+    pipeline = build_pipeline(settings, db, collectors=RecalibrationCollectors())
+    app.state.ingest = pipeline
+    app.state.collectors = pipeline.collectors
+    app.router.on_startup.append(pipeline.start)
+    app.router.on_shutdown.append(pipeline.stop)
     log.info("calwatch ready: %d rig(s) on %s", len(settings.rigs), db.dialect)
-    return Daemon(settings=settings, db=db, app=app, scheduler=jobs, alerting=alerting)
+    return Daemon(
+        settings=settings,
+        db=db,
+        app=app,
+        scheduler=jobs,
+        alerting=alerting,
+        pipeline=pipeline,
+    )
+
+
+def build_pipeline(
+    settings: Settings, db: Database, *, collectors: FrameCollectors | None = None
+) -> Pipeline:
+    """The spool, the episode analyzer and the ingest pipeline over ``db`` (not started)."""
+    spool = Spool(settings.spool_dir, min_free_bytes=settings.ingest.min_free_bytes)
+    analyzer = EpisodeAnalyzer(settings=settings, db=db, spool=spool)
+    return Pipeline(settings=settings, db=db, spool=spool, analyzer=analyzer, collectors=collectors)
 
 
 def build_from_file(

@@ -194,9 +194,7 @@ class EpisodeAnalyzer:
                 if ep.calibration_version is not None
                 else None
             )
-            established: list[TagReference] = []
-            if version is not None:
-                established = uow.metrics.references([version.id])[version.id]
+            # the version's tag_references include those established for it since
             dets = uow.detections.of_episode(episode_pk)
             t, T = uow.robot_states.between(
                 ep.rig_id, ep.started_at - STATE_MARGIN_S, ep.ended_at + STATE_MARGIN_S
@@ -238,7 +236,7 @@ class EpisodeAnalyzer:
                 cams,
                 frames,
                 robot,
-                [*version.tag_references, *established],
+                list(version.tag_references),
                 fixed_tag_ids=frozenset(rig.fixed_tags.ids if rig.fixed_tags else ()),
                 thresholds=thresholds_of(rig),
                 ee_tag=ee_tag,

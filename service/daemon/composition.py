@@ -109,6 +109,7 @@ def build(
     pipeline = build_pipeline(settings, db, collectors=RecalibrationCollectors())
     app.state.ingest = pipeline
     app.state.collectors = pipeline.collectors
+    app.state.on_episode_ended = pipeline.analyzer.notify
     app.router.on_startup.append(pipeline.start)
     app.router.on_shutdown.append(pipeline.stop)
     log.info("calwatch ready: %d rig(s) on %s", len(settings.rigs), db.dialect)

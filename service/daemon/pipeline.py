@@ -328,9 +328,7 @@ class Pipeline:
             version = (
                 uow.calibrations.get(frame.rig_id, version_id) if version_id is not None else None
             )
-            refs = list(version.tag_references) if version else []
-            if version is not None:
-                refs += uow.metrics.references([version.id])[version.id]
+            refs = list(version.tag_references) if version else []  # with established ones
             rig = self.settings.rig(frame.rig_id)
             cam_cfg = rig.camera(frame.camera_id) if rig else None
             T_base_ee = uow.robot_states.nearest(frame.rig_id, frame.timestamp, FK_MATCH_S)

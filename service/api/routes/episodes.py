@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse
 
 from service.api import gate as recording_gate
@@ -59,11 +59,16 @@ def start_episode(ctx: Ctx, rig: RigId, body: EpisodeStartIn) -> JSONResponse:
 
 
 @router.post("/{episode}/end", status_code=202, **role("ingest"))
-def end_episode(ctx: Ctx, rig: RigId, episode: EpisodeIdPath, body: EpisodeEndIn) -> dict[str, Any]:
+def end_episode(
+    ctx: Ctx, rig: RigId, episode: EpisodeIdPath, body: EpisodeEndIn, request: Request
+) -> dict[str, Any]:
     """End an episode; its analysis runs once its accepted frames are processed."""
     with ctx.db.write() as uow:
         ep = uow.episodes.end(rig, episode, body.ended_at)
         metrics = uow.episodes.metrics(ep.pk)
+    ended = getattr(request.app.state, "on_episode_ended", None)
+    if ended is not None:
+        ended(ep.pk)  # the daemon's analyzer: runs it now if no frame of it is still queued
     return episode_json(ep, metrics)
 
 

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Sequence
 from datetime import UTC, datetime
 from typing import Any
 
+import numpy as np
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
@@ -13,7 +15,7 @@ from service.calibration.model import CameraCalibration, TagReference
 from service.errors import BadInput, Conflict, NotFound
 from service.storage.records import VersionRecord
 from service.storage.repos.rigs import RigRepository
-from service.storage.tables import Activation, CalibrationVersion
+from service.storage.tables import Activation, CalibrationVersion, EstablishedReferenceRow
 
 
 class CalibrationRepository:
@@ -63,10 +65,10 @@ class CalibrationRepository:
         )
         self.s.add(row)
         self.s.flush()
-        return _record(row)
+        return self._full(row)
 
     def get(self, rig_id: str, version_id: int) -> VersionRecord:
-        return _record(self._row(rig_id, version_id))
+        return self._full(self._row(rig_id, version_id))
 
     def history(self, rig_id: str, *, limit: int = 100, offset: int = 0) -> list[VersionRecord]:
         """Newest first."""
@@ -78,11 +80,11 @@ class CalibrationRepository:
             .limit(limit)
             .offset(offset)
         )
-        return [_record(r) for r in rows]
+        return [self._full(r) for r in rows]
 
     def active(self, rig_id: str) -> VersionRecord | None:
         row = self._active_row(rig_id)
-        return _record(row) if row else None
+        return self._full(row) if row else None
 
     def active_at(self, rig_id: str, t_s: float) -> VersionRecord | None:
         """The version that was active at Unix time ``t_s`` (None before the first activation)."""
@@ -104,7 +106,7 @@ class CalibrationRepository:
         self.rigs.lock(rig_id)
         target = self._row(rig_id, version_id)
         if target.status == "active":
-            return _record(target)
+            return self._full(target)
         if target.status == "rejected":
             raise Conflict(
                 f"version {version_id} was rejected and cannot be activated; import a new one",
@@ -130,7 +132,7 @@ class CalibrationRepository:
             )
         )
         self.s.flush()
-        record = _record(target)
+        record = self._full(target)
         if self.on_activated is not None:
             self.on_activated(record)
         return record
@@ -149,7 +151,7 @@ class CalibrationRepository:
         if validation is not None:
             row.validation = validation
         self.s.flush()
-        return _record(row)
+        return self._full(row)
 
     def _row(self, rig_id: str, version_id: int) -> CalibrationVersion:
         self.rigs.require(rig_id)
@@ -175,6 +177,29 @@ class CalibrationRepository:
 
     def _now(self) -> datetime:
         return datetime.fromtimestamp(self.clock(), UTC)
+
+    def _full(self, row: CalibrationVersion) -> VersionRecord:
+        """The version with the tag references established for it since (their own rows)."""
+        rec = _record(row)
+        extra = self.s.scalars(
+            select(EstablishedReferenceRow)
+            .where(EstablishedReferenceRow.version_id == row.id)
+            .order_by(EstablishedReferenceRow.id)
+        ).all()
+        if not extra:
+            return rec
+        have = {(t.tag_id, t.camera_id) for t in rec.tag_references}
+        more = tuple(
+            TagReference(
+                tag_id=e.tag_id,
+                camera_id=e.camera_id,
+                T_base_tag=np.asarray(e.T_base_tag, dtype=np.float64),
+                n_frames=e.n_frames,
+            )
+            for e in extra
+            if (e.tag_id, e.camera_id) not in have
+        )
+        return dataclasses.replace(rec, tag_references=rec.tag_references + more)
 
 
 def _record(row: CalibrationVersion) -> VersionRecord:

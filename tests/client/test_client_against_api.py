@@ -5,6 +5,8 @@ from __future__ import annotations
 from collections.abc import Iterator
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
@@ -12,6 +14,8 @@ from service.client import CalwatchClient
 from service.config import load_settings, nominal_cameras, nominal_tag_references
 from service.daemon import Daemon, build
 from service.errors import Conflict, Forbidden, NotFound, Unauthorized
+from service.robots import RobotState
+from service.sim import render_frame, tabletop
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "example.yaml"
 # The development tokens whose SHA-256 config/example.yaml holds.
@@ -89,3 +93,30 @@ def test_api_errors_arrive_as_the_service_errors(daemon: Daemon, http: TestClien
         client(http, READ).get_episode(rig, "never-started")
     with pytest.raises(NotFound):
         client(http, READ).active_calibration("no-such-rig")
+
+
+def test_frames_and_robot_states_are_accepted(daemon: Daemon, http: TestClient) -> None:
+    rig = daemon.settings.rigs[0].id
+    import_active(daemon, http)
+    sc = tabletop(seed=3, duration_s=2.0)  # the example config's arm-1
+    T_base_ee = sc.trajectory.pose(0.5)
+    image = render_frame(sc.scene, "wrist", T_base_ee, 0.5, np.random.default_rng(3))
+    ok, png = cv2.imencode(".png", image)
+    assert ok
+    cw = client(http, INGEST)
+    cw.start_episode(rig, "ep-frames", T0)
+    ack = cw.post_frame(
+        rig, "wrist", T0 + 0.5, png.tobytes(), episode_id="ep-frames", frame_id="f-1"
+    )
+    assert ack.frame_id == "f-1" and ack.status in ("queued", "sampled_out")
+    again = cw.post_frame(
+        rig, "wrist", T0 + 0.5, png.tobytes(), episode_id="ep-frames", frame_id="f-1"
+    )
+    assert again.frame_id == "f-1"
+    states = [
+        RobotState(timestamp_s=T0 + t, T_base_ee=sc.trajectory.pose(t), moving=True)
+        for t in np.arange(0.0, 1.0, 0.01)
+    ]
+    assert cw.post_robot_states(rig, states, episode_id="ep-frames") == len(states)
+    with pytest.raises(NotFound):
+        cw.post_frame(rig, "no-such-camera", T0 + 0.6, png.tobytes())

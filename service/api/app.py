@@ -10,6 +10,7 @@ from service.api.context import ApiContext
 from service.api.routes import calibrations, episodes, health, rigs
 from service.api.routes import drift, frames, robot_states
 from service.api.routes import gate as gate_routes
+from service.api.routes import metrics as metrics_routes
 from service.config import Settings
 from service.storage import Database, head_revision
 
@@ -26,6 +27,7 @@ def create_app(*, settings: Settings, db: Database) -> FastAPI:
     app.state.authenticator = Authenticator(settings.auth.tokens)
     errors.install(app)
     app.include_router(health.router)
+    app.include_router(metrics_routes.router)
     app.include_router(rigs.router)
     app.include_router(calibrations.router)
     app.include_router(episodes.router)

@@ -112,6 +112,7 @@ def build(
     app.state.on_episode_ended = pipeline.analyzer.notify
     app.router.on_startup.append(pipeline.start)
     app.router.on_shutdown.append(pipeline.stop)
+    app.state.metrics_render = metrics_exposition(settings, db, pipeline)
     log.info("calwatch ready: %d rig(s) on %s", len(settings.rigs), db.dialect)
     return Daemon(
         settings=settings,
@@ -121,6 +122,27 @@ def build(
         alerting=alerting,
         pipeline=pipeline,
     )
+
+
+def metrics_exposition(
+    settings: Settings, db: Database, pipeline: Pipeline | None
+) -> Callable[[], bytes]:
+    """What ``/metrics`` answers: the instruments and this daemon's storage gauges."""
+    from service.api import gate
+    from service.daemon import metrics
+
+    def gate_open(rig_id: str) -> bool | None:
+        with db.read() as uow:
+            return gate.check(uow, settings, rig_id).ok
+
+    storage = metrics.StorageCollector(
+        db,
+        lambda: [r.id for r in settings.rigs],
+        queue_depth=None if pipeline is None else (lambda: (pipeline.pending, pipeline.capacity)),
+        gate_open=gate_open,
+    )
+    registry = metrics.exposition_registry(storage)
+    return lambda: metrics.render(registry)
 
 
 def build_pipeline(

@@ -16,11 +16,13 @@ from service.storage.repos.calibrations import CalibrationRepository
 from service.storage.repos.detections import DetectionRepository
 from service.storage.repos.frames import FrameRepository
 from service.storage.repos.metrics import MetricRepository
+from service.storage.repos.observability import ObservabilityReader
 from service.storage.repos.robot_states import RobotStateRepository
 from service.storage.repos.status import StatusRepository
 from service.storage.repos.episodes import EpisodeRepository
 from service.storage.repos.gate import GateReader
 from service.storage.repos.jobs import JobRepository
+from service.storage.repos.recalibrations import RecalibrationRepository
 from service.storage.repos.rigs import RigRepository
 
 
@@ -41,6 +43,7 @@ class UnitOfWork:
             session, self.rigs, clock, on_activated=self._version_activated
         )
         self.episodes = EpisodeRepository(session, self.rigs, clock)
+        self.recalibrations = RecalibrationRepository(session, self.rigs, clock)
         self.gate = GateReader(session)
         self.jobs = JobRepository(session, self.rigs, clock)
         self.frames = FrameRepository(session)
@@ -48,6 +51,7 @@ class UnitOfWork:
         self.robot_states = RobotStateRepository(session)
         self.metrics = MetricRepository(session)
         self.status = StatusRepository(session)
+        self.observability = ObservabilityReader(session)
         #: sinks and rule settings of the alerts this unit of work records
         self.alerting = alerting or AlertPolicy()
         self.alerts = AlertRepository(session)

@@ -122,6 +122,12 @@ def test_queue_full_waits_retry_after_then_retries() -> None:
     assert info.value.retry_after_s == 3.0 and info.value.details["status"] == 429
 
 
+@dataclass(frozen=True)
+class Pose:
+    timestamp_s: float
+    T_base_ee: np.ndarray
+
+
 def test_robot_states_are_batched_by_ten_thousand() -> None:
     sizes: list[int] = []
 
@@ -132,9 +138,9 @@ def test_robot_states_are_batched_by_ten_thousand() -> None:
 
     daemon = MockDaemon(handler)
     T = DEFAULT_HOME_T_BASE_EE
-    states = [
-        RobotState(timestamp_s=10.0 + i * 0.002, T_base_ee=T, moving=True) for i in range(10_001)
-    ]
+    # One real RobotState; the rest are light stand-ins (the protocol is two attributes).
+    states: list[Any] = [RobotState(timestamp_s=10.0, T_base_ee=T, moving=True)]
+    states += [Pose(10.0 + i * 0.002, T) for i in range(1, 10_001)]
     assert daemon.client().post_robot_states("arm-1", states, episode_id="ep-1") == 10_001
     assert sizes == [10_000, 1]
     first = json.loads(daemon.requests[0].content)["states"][0]

@@ -7,6 +7,7 @@ from fastapi import FastAPI
 from service.api import errors
 from service.api.auth import Authenticator
 from service.api.context import ApiContext
+from service.api.routes import alerts as alert_routes
 from service.api.routes import calibrations, episodes, health, rigs
 from service.api.routes import drift, frames, robot_states
 from service.api.routes import gate as gate_routes
@@ -32,6 +33,7 @@ def create_app(*, settings: Settings, db: Database) -> FastAPI:
     app.include_router(calibrations.router)
     app.include_router(episodes.router)
     app.include_router(gate_routes.router)
+    app.include_router(alert_routes.router)
     app.include_router(frames.router)
     app.include_router(robot_states.router)
     app.include_router(drift.router)

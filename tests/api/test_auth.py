@@ -14,7 +14,13 @@ from service.api import ROLE_RANK, Authenticator, Requires
 from service.config import TokenConfig
 
 OPEN = {"/healthz", "/readyz", "/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"}
-SAMPLE_PARAMS = {"rig": "arm-1", "version_id": "1", "cam": "wrist", "episode": "ep-1"}
+SAMPLE_PARAMS = {
+    "rig": "arm-1",
+    "version_id": "1",
+    "cam": "wrist",
+    "episode": "ep-1",
+    "alert_id": "1",
+}
 
 
 def declared_role(route: APIRoute) -> str | None:

@@ -7,9 +7,21 @@ from fastapi import FastAPI
 from service.api import errors
 from service.api.auth import Authenticator
 from service.api.context import ApiContext
+from service.api.export import ExportWatcher
+from service.api.jobs import IntrinsicsJobs
 from service.api.routes import alerts as alert_routes
-from service.api.routes import calibrations, episodes, health, rigs
-from service.api.routes import drift, frames, robot_states
+from service.api.routes import (
+    calibrations,
+    drift,
+    episodes,
+    frames,
+    health,
+    intrinsics,
+    jobs,
+    reports,
+    rigs,
+    robot_states,
+)
 from service.api.routes import gate as gate_routes
 from service.api.routes import metrics as metrics_routes
 from service.config import Settings
@@ -37,4 +49,17 @@ def create_app(*, settings: Settings, db: Database) -> FastAPI:
     app.include_router(frames.router)
     app.include_router(robot_states.router)
     app.include_router(drift.router)
+    app.include_router(reports.router)
+    app.include_router(intrinsics.router)
+    app.include_router(jobs.router)
+    app.state.jobs = IntrinsicsJobs(db=db, settings=settings)
+    app.router.on_startup.append(app.state.jobs.resume)
+    app.router.on_shutdown.append(app.state.jobs.close)
+    if settings.export_dir:
+        exporter = ExportWatcher(
+            db=db, rig_ids=[r.id for r in settings.rigs], out_dir=settings.export_dir
+        )
+        app.state.exporter = exporter
+        app.router.on_startup.append(exporter.start)
+        app.router.on_shutdown.append(exporter.close)
     return app

@@ -39,6 +39,9 @@ def _register() -> None:
     from service.cli import demo
 
     app.command("demo")(demo.demo)
+    from service.cli import export
+
+    app.command("export")(export.export)
 
 
 def main() -> None:

@@ -154,14 +154,16 @@ def test_the_bridge_speaks_the_contract_and_refuses_bad_input(bridge: str) -> No
 
 
 def test_cli_refuses_a_port_in_use() -> None:
+    from typer.testing import CliRunner
+
+    from service.cli import _register, app
+
+    _register()
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         s.listen(1)
         port = s.getsockname()[1]
-        result = subprocess.run(
-            [sys.executable, "-m", "service.cli", "sim", "robot-bridge", "--port", str(port)],
-            cwd=ROOT, capture_output=True, text=True, timeout=30,
-        )  # fmt: skip
-    assert result.returncode == 2
-    assert f"cannot listen on 127.0.0.1:{port}" in result.stderr
-    assert "Traceback" not in result.stderr
+        result = CliRunner().invoke(app, ["sim", "robot-bridge", "--port", str(port)])
+    assert result.exit_code == 2
+    assert f"cannot listen on 127.0.0.1:{port}" in result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit)

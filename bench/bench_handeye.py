@@ -25,6 +25,7 @@ from calib_sim import SPEC, render_setup
 
 from service.calibration.handeye import calibrate_handeye
 from service.geometry import rotation_angle_rad
+from service.vision.charuco import drop_reason
 
 N_SEEDS = 50
 N_POSES = 15
@@ -53,11 +54,15 @@ def _scenario(
             robot_noise=robot_noise,
         )
         dets = v.detections(noise_px=NOISE_PX, seed=seed)
+        # Views showing under half the board are dropped, as the CLI and the rig solve do.
+        keep = [i for i, d in enumerate(dets) if drop_reason(d, SPEC, 0.5) is None]
+        dets = [dets[i] for i in keep]
+        T_base_ee = [v.T_base_ee[i] for i in keep]
         t0 = time.perf_counter()
         kw: dict[str, Any] = (
             {} if robot_noise else {"robot_sigma_mm": None, "robot_sigma_deg": None}
         )
-        r = calibrate_handeye(v.T_base_ee, dets, v.camera, SPEC, setup=setup, **kw)  # type: ignore[arg-type]
+        r = calibrate_handeye(T_base_ee, dets, v.camera, SPEC, setup=setup, **kw)  # type: ignore[arg-type]
         t_solve.append(time.perf_counter() - t0)
         rw = name == "robot-world"
         truth = v.Z_true if rw else v.X_true

@@ -102,6 +102,11 @@ def _write_version(rig_dir: Path, v: VersionRecord) -> bool:
             with open(p, "rb") as f:
                 os.fsync(f.fileno())
         os.rename(tmp, final)
+    except OSError:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if final.is_dir():  # another exporter of the same folder was first: same content
+            return False
+        raise
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -166,6 +171,7 @@ class ExportWatcher:
         self.interval_s = interval_s
         self._seen: dict[str, tuple[int | None, str | None, int | None]] = {}
         self._stop = threading.Event()
+        self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
 
     def _signature(self, rig_id: str) -> tuple[int | None, str | None, int | None]:
@@ -181,12 +187,13 @@ class ExportWatcher:
     def sync(self) -> list[RigExport]:
         """Export every rig whose active or newest version changed since the last sync."""
         done = []
-        for rig_id in self.rig_ids:
-            sig = self._signature(rig_id)
-            if self._seen.get(rig_id) == sig:
-                continue
-            done.append(export_rig(self.db, rig_id, self.out_dir))
-            self._seen[rig_id] = sig
+        with self._lock:
+            for rig_id in self.rig_ids:
+                sig = self._signature(rig_id)
+                if self._seen.get(rig_id) == sig:
+                    continue
+                done.append(export_rig(self.db, rig_id, self.out_dir))
+                self._seen[rig_id] = sig
         return done
 
     def start(self) -> None:

@@ -18,6 +18,7 @@ from service.api.routes import (
     health,
     intrinsics,
     jobs,
+    pages,
     reports,
     rigs,
     robot_states,
@@ -41,6 +42,7 @@ def create_app(*, settings: Settings, db: Database) -> FastAPI:
     errors.install(app)
     app.include_router(health.router)
     app.include_router(metrics_routes.router)
+    app.include_router(pages.router)
     app.include_router(rigs.router)
     app.include_router(calibrations.router)
     app.include_router(episodes.router)

@@ -18,6 +18,8 @@ from service.config import Role, TokenConfig
 from service.errors import Forbidden, Unauthorized
 
 ROLE_RANK: dict[str, int] = {"read": 0, "ingest": 1, "admin": 2}
+#: The cookie a browser keeps its token in (set by the status page's ``?token=``).
+TOKEN_COOKIE = "calwatch_token"
 
 _bearer = HTTPBearer(auto_error=False, description="A Calwatch token (calwatch token new)")
 
@@ -54,13 +56,18 @@ class Requires:
         request: Request,
         credentials: HTTPAuthorizationCredentials | None = Depends(_bearer),
     ) -> Principal:
-        if credentials is None or not credentials.credentials:
+        presented = credentials.credentials if credentials is not None else ""
+        if not presented and request.method in ("GET", "HEAD"):
+            # a browser (status page, report pages) sends the token as a cookie; reads only,
+            # so a cross-site form can never act with it
+            presented = request.cookies.get(TOKEN_COOKIE, "")
+        if not presented:
             raise Unauthorized(
                 "this endpoint needs a token: send Authorization: Bearer <token>",
                 details={"required_role": self.role},
             )
         auth: Authenticator = request.app.state.authenticator
-        who = auth.identify(credentials.credentials)
+        who = auth.identify(presented)
         if who is None:
             raise Unauthorized("the token is not one this service knows")
         if ROLE_RANK[who.role] < ROLE_RANK[self.role]:

@@ -383,6 +383,15 @@ class MetricsConfig(_Model):
     public: bool = False
 
 
+class StatusPageConfig(_Model):
+    """The HTML status page at ``/``: open to anyone who reaches it when ``public``, else a read
+    token (header, ``calwatch_token`` cookie, or ``?token=`` once, which sets the cookie);
+    the page reloads itself every ``refresh_s``."""
+
+    public: bool = False
+    refresh_s: int = Field(default=10, ge=1, le=3600)
+
+
 class IngestConfig(_Model):
     """Limits and resources of frame ingest (API.md's frames endpoint) and retention.
 
@@ -414,6 +423,7 @@ class Settings(_Model):
     alerts: list[AlertSinkConfig] = Field(default_factory=list)
     auth: AuthConfig = Field(default_factory=AuthConfig)
     metrics: MetricsConfig = Field(default_factory=MetricsConfig)
+    status_page: StatusPageConfig = Field(default_factory=StatusPageConfig)
     ingest: IngestConfig = Field(default_factory=IngestConfig)
     #: where operators reach this service; alerts link to it (status page, episodes)
     public_url: str = "http://127.0.0.1:8000"

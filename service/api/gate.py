@@ -142,6 +142,6 @@ def check(uow: UnitOfWork, settings: Settings, rig_id: str) -> Gate:
         rig=rig,
         config=cfg.gate if cfg is not None else GateConfig(),
         active=uow.calibrations.active(rig_id),
-        firing=uow.gate.firing_alerts(rig_id),
+        firing=uow.alerts.firing(rig_id),
         now_s=uow.clock(),
     )

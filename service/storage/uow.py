@@ -20,7 +20,6 @@ from service.storage.repos.observability import ObservabilityReader
 from service.storage.repos.robot_states import RobotStateRepository
 from service.storage.repos.status import StatusRepository
 from service.storage.repos.episodes import EpisodeRepository
-from service.storage.repos.gate import GateReader
 from service.storage.repos.jobs import JobRepository
 from service.storage.repos.recalibrations import RecalibrationRepository
 from service.storage.repos.rigs import RigRepository
@@ -44,7 +43,6 @@ class UnitOfWork:
         )
         self.episodes = EpisodeRepository(session, self.rigs, clock)
         self.recalibrations = RecalibrationRepository(session, self.rigs, clock)
-        self.gate = GateReader(session)
         self.jobs = JobRepository(session, self.rigs, clock)
         self.frames = FrameRepository(session)
         self.detections = DetectionRepository(session)

@@ -25,7 +25,13 @@ import math
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 
-from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
+from prometheus_client import (
+    CollectorRegistry,
+    Counter,
+    Histogram,
+    disable_created_metrics,
+    generate_latest,
+)
 from prometheus_client.core import GaugeMetricFamily, Metric
 from prometheus_client.registry import Collector
 
@@ -37,6 +43,9 @@ log = logging.getLogger("calwatch.metrics")
 
 #: The outcomes of a frame upload that ``calwatch_ingest_frames_total`` counts.
 INGEST_OUTCOMES = ("queued", "sampled_out", "rejected")
+
+# No ``*_created`` series: a unitless extra family per counter that no dashboard here reads.
+disable_created_metrics()
 
 #: Process-wide instruments (counters and histograms), exposed beside the storage gauges.
 INSTRUMENTS = CollectorRegistry(auto_describe=True)

@@ -95,8 +95,15 @@ def ee_pose(t_s: float) -> Array:
     return T
 
 
-def settings(tmp_path: Path, db_url: str | None = None, **ingest: Any) -> Settings:
-    """Rig ``bench`` on ``db_url`` (default: SQLite in ``tmp_path``); ``ingest`` overrides."""
+def settings(
+    tmp_path: Path,
+    db_url: str | None = None,
+    *,
+    monitoring: dict[str, Any] | None = None,
+    **ingest: Any,
+) -> Settings:
+    """Rig ``bench`` on ``db_url`` (default: SQLite in ``tmp_path``); ``monitoring`` and
+    ``ingest`` override those sections."""
     example = load_settings(EXAMPLE, {})
     doc: dict[str, Any] = {
         "database_url": db_url or f"sqlite:///{tmp_path}/calwatch.db",
@@ -110,7 +117,7 @@ def settings(tmp_path: Path, db_url: str | None = None, **ingest: Any) -> Settin
                     {"id": "wrist", "role": "wrist", "width": WIDTH, "height": HEIGHT},
                 ],
                 "fixed_tags": {"family": "tag36h11", "size": TAG_SIZE_M, "ids": list(TAG_IDS)},
-                "monitoring": {"sample_hz": 5, "stale_after_s": 5},
+                "monitoring": {"sample_hz": 5, "stale_after_s": 5, **(monitoring or {})},
             }
         ],
         "auth": example.auth.model_dump(),

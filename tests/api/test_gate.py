@@ -32,7 +32,18 @@ def _settings(db_url: str, tmp_path: Path, *, enforce: bool) -> Settings:
 def gated(
     request: pytest.FixtureRequest, db_url: str, tmp_path: Path, clock: Any
 ) -> Iterator[Daemon]:
+    """The example rig with a 24 h age limit, advisory and enforced."""
     d = build(_settings(db_url, tmp_path, enforce=request.param), clock=clock)
+    try:
+        yield d
+    finally:
+        d.close()
+
+
+@pytest.fixture
+def advisory(db_url: str, tmp_path: Path, clock: Any) -> Iterator[Daemon]:
+    """The same, advisory only (for what enforcement does not change)."""
+    d = build(_settings(db_url, tmp_path, enforce=False), clock=clock)
     try:
         yield d
     finally:
@@ -75,8 +86,8 @@ def _codes(g: dict[str, Any]) -> list[str]:
     return [x["code"] for x in g["reasons"]]
 
 
-def test_gate_open_with_a_fresh_complete_calibration(gated: Daemon) -> None:
-    with TestClient(gated.app) as c:
+def test_gate_open_with_a_fresh_complete_calibration(advisory: Daemon) -> None:
+    with TestClient(advisory.app) as c:
         v = _activate(c)
         g = _gate(c)
         assert g["ok"] is True and g["reasons"] == []
@@ -143,7 +154,8 @@ def test_drift_alert_closes_the_gate_and_a_stale_camera_does_not(gated: Daemon) 
         assert again.json()["gate"] == {"ok": True, "reasons": []}
 
 
-def test_uncalibrated_camera_and_old_version(gated: Daemon) -> None:
+def test_uncalibrated_camera_and_old_version(advisory: Daemon) -> None:
+    gated = advisory
     with TestClient(gated.app) as c:
         body = import_body()
         body["cameras"] = [x for x in body["cameras"] if x["camera_id"] != "side"]
@@ -161,8 +173,7 @@ def test_uncalibrated_camera_and_old_version(gated: Daemon) -> None:
         assert g["calibration_age_h"] == pytest.approx(24.1)
 
 
-def test_gate_needs_read_and_a_known_rig(gated: Daemon) -> None:
-    with TestClient(gated.app) as c:
-        assert c.get(f"/v1/rigs/{RIG}/gate").status_code == 401
-        r = c.get("/v1/rigs/nope/gate", headers=auth("read"))
-        assert r.status_code == 404 and r.json()["error"]["code"] == "not_found"
+def test_gate_needs_read_and_a_known_rig(client: TestClient) -> None:
+    assert client.get(f"/v1/rigs/{RIG}/gate").status_code == 401
+    r = client.get("/v1/rigs/nope/gate", headers=auth("read"))
+    assert r.status_code == 404 and r.json()["error"]["code"] == "not_found"

@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from typing import Protocol
 
 import numpy as np
@@ -119,7 +119,13 @@ class SimCapture:
                 self.collectors.offer(self.rig_id, cid, stamp, image)
 
 
-def scaled_scene(scene: Scene, width: int, height: int) -> Scene:
-    """``scene`` with every camera rendering at ``width`` x ``height`` (intrinsics scaled)."""
-    cams = tuple(dataclasses.replace(c, model=c.model.scaled(width, height)) for c in scene.cameras)
+def scaled_scene(scene: Scene, sizes: Mapping[str, tuple[int, int]]) -> Scene:
+    """``scene`` with the cameras named in ``sizes`` rendering at (width, height) (intrinsics
+    scaled per axis); the others keep their size."""
+    cams = tuple(
+        dataclasses.replace(c, model=c.model.scaled(*sizes[c.camera_id]))
+        if c.camera_id in sizes
+        else c
+        for c in scene.cameras
+    )
     return dataclasses.replace(scene, cameras=cams)

@@ -10,6 +10,7 @@ the version it validated (versions themselves are never edited).
 
 from __future__ import annotations
 
+import builtins
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -140,7 +141,7 @@ class RecalibrationRepository:
 
     def list(
         self, rig_id: str, *, kind: RunKind | None = None, limit: int = 100, offset: int = 0
-    ) -> list[RunRecord]:
+    ) -> builtins.list[RunRecord]:
         """Newest first; ``kind`` keeps recalibration or validation runs only."""
         self.rigs.require(rig_id)
         rows = self.s.scalars(
@@ -163,7 +164,7 @@ class RecalibrationRepository:
         ).first()
         return None if row is None else _record(row)
 
-    def unfinished(self) -> list[RunRecord]:
+    def unfinished(self) -> builtins.list[RunRecord]:
         """Every unfinished run of every rig (at start-up: the ones a crash left mid-way)."""
         rows = self.s.scalars(
             select(RecalibrationRun)
@@ -249,7 +250,9 @@ class RecalibrationRepository:
         self.s.flush()
         return _report(row)
 
-    def reports(self, rig_id: str, version_id: int | None = None) -> list[ValidationReportRecord]:
+    def reports(
+        self, rig_id: str, version_id: int | None = None
+    ) -> builtins.list[ValidationReportRecord]:
         """Validation reports of the rig (of one version), newest first."""
         q = select(ValidationReportRow).where(ValidationReportRow.rig_id == rig_id)
         if version_id is not None:

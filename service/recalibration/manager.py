@@ -1,0 +1,223 @@
+"""Starting runs: manual, on drift (once per firing alert), on a schedule; recovery at start-up.
+
+:class:`Recalibrations` is what the API, the CLI and the daemon's scheduler talk to. ``start``
+writes the queued run (409 ``recalibration_running`` while the rig has an unfinished run, held
+by the database) and hands its execution to ``spawn`` (a daemon thread by default; tests run it
+inline). ``recover`` marks the runs a crash left mid-way ``interrupted`` and sends their robots
+``stop``. ``check_drift`` starts one run per firing drift alert of a rig with
+``auto_on_drift`` (the run records the alert's id, so the same alert never starts a second
+one). ``install`` puts the drift check (an interval job) and each rig's ``schedule_cron`` (a
+cron job) on the daemon's scheduler.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections.abc import Callable, Mapping
+from typing import Any, Protocol
+
+from service.alerts.episode_alerts import record_recalibration_failed
+from service.alerts.rules import DRIFT_KINDS
+from service.config import RigConfig, Settings
+from service.errors import BadInput, NotFound, RunInProgress
+from service.recalibration.collector import FrameCollectors
+from service.recalibration.runner import RunEnv, execute_run, send_stop
+from service.robots.clock import Clock, WallClock
+from service.robots.protocol import RobotAdapter
+from service.storage import Database
+from service.storage.repos.recalibrations import RunFinished, RunKind, RunRecord
+
+log = logging.getLogger("calwatch.recalibration")
+
+Spawn = Callable[[Callable[[], None]], None]
+#: How often the daemon looks for drift alerts and due schedules (s).
+POLL_S = 15.0
+
+
+def thread_spawn(work: Callable[[], None]) -> None:
+    threading.Thread(target=work, name="calwatch-recalibration", daemon=True).start()
+
+
+class Recalibrations:
+    """The runs of every configured rig."""
+
+    def __init__(
+        self,
+        *,
+        db: Database,
+        settings: Settings,
+        collectors: FrameCollectors,
+        robots: Mapping[str, RobotAdapter | None],
+        clock: Clock | None = None,
+        spawn: Spawn = thread_spawn,
+        capture_timeout_s: float = 5.0,
+        validator: Callable[[RunEnv, RunRecord], RunRecord | None] | None = None,
+    ) -> None:
+        self.db = db
+        self.settings = settings
+        self.collectors = collectors
+        self.robots = dict(robots)
+        self.clock: Clock = clock if clock is not None else WallClock()
+        self.spawn = spawn
+        self.capture_timeout_s = capture_timeout_s
+        self.validator = validator
+
+    # -- starting ---------------------------------------------------------------------------
+
+    def rig(self, rig_id: str) -> RigConfig:
+        rig = self.settings.rig(rig_id)
+        if rig is None:
+            raise NotFound(
+                f"no configured rig {rig_id!r}; GET /v1/rigs lists them", details={"rig_id": rig_id}
+            )
+        return rig
+
+    def env(self, rig_id: str) -> RunEnv:
+        rig = self.rig(rig_id)
+        robot = self.robots.get(rig_id)
+        if robot is None:
+            raise BadInput(
+                f"rig {rig_id!r} has no robot (robot.adapter: {rig.robot.adapter}); a run "
+                "needs one to move the board views",
+                details={"rig_id": rig_id},
+            )
+        return RunEnv(
+            db=self.db,
+            rig=rig,
+            robot=robot,
+            collectors=self.collectors,
+            clock=self.clock,
+            capture_timeout_s=self.capture_timeout_s,
+        )
+
+    def start(
+        self,
+        rig_id: str,
+        *,
+        reason: str = "",
+        trigger: str = "manual",
+        kind: RunKind = "recalibration",
+        alert_id: str | None = None,
+    ) -> RunRecord:
+        """Queue a run and start executing it; ``RunInProgress`` while one runs."""
+        env = self.env(rig_id)
+        if kind == "recalibration":
+            total = len(env.rig.recalibration.poses)
+            if total < 3:
+                raise BadInput(
+                    f"rig {rig_id!r} has {total} recalibration poses; configure at least 3 "
+                    "(rigs[].recalibration.poses)",
+                    details={"rig_id": rig_id, "poses": total},
+                )
+        else:
+            if self.validator is None:
+                raise BadInput("this service was built without validation runs")
+            total = 0
+        with self.db.write() as uow:
+            run = uow.recalibrations.create(
+                rig_id, reason=reason, trigger=trigger, poses_total=total, kind=kind,
+                alert_id=alert_id,
+            )  # fmt: skip
+        log.info("%s run %s of %s queued (%s: %s)", kind, run.id, rig_id, trigger, reason)
+        self.spawn(lambda: self._execute(env, run))
+        return run
+
+    def _execute(self, env: RunEnv, run: RunRecord) -> None:
+        try:
+            if run.kind == "validation" and self.validator is not None:
+                self.validator(env, run)
+            else:
+                execute_run(env, run)
+        except Exception:  # a run's own failures end the run; this is the last resort
+            log.exception("run %s of %s crashed", run.id, run.rig_id)
+
+    # -- start-up -----------------------------------------------------------------------------
+
+    def recover(self) -> list[RunRecord]:
+        """Mark every run a crash left mid-way interrupted and send its robot stop."""
+        with self.db.read() as uow:
+            left = uow.recalibrations.unfinished()
+        out: list[RunRecord] = []
+        for run in left:
+            stopped = send_stop(self.robots.get(run.rig_id))
+            message = (
+                f"the service stopped during this run (it was {run.state}); the active "
+                "calibration is unchanged; start a new run"
+            )
+            error: dict[str, Any] = {
+                "code": "interrupted",
+                "message": message,
+                "details": {"state": run.state, "poses_done": run.poses_done},
+                "stop_sent": stopped,
+            }
+            try:
+                with self.db.write() as uow:
+                    done = uow.recalibrations.finish(run.id, state="interrupted", error=error)
+                    record_recalibration_failed(
+                        uow, rig_id=run.rig_id, run_id=run.id, error=message, now=uow.now()
+                    )
+            except RunFinished:
+                continue
+            log.warning("run %s of %s was interrupted; stop sent: %s", run.id, run.rig_id, stopped)
+            out.append(done)
+        return out
+
+    # -- triggers -----------------------------------------------------------------------------
+
+    def check_drift(self) -> list[RunRecord]:
+        """One run per firing drift alert of each rig with ``auto_on_drift``."""
+        started: list[RunRecord] = []
+        for rig in self.settings.rigs:
+            if not rig.recalibration.auto_on_drift or self.robots.get(rig.id) is None:
+                continue
+            with self.db.read() as uow:
+                firing = [a for a in uow.alerts.firing(rig.id) if a.kind in DRIFT_KINDS]
+                fresh = [a for a in firing if uow.recalibrations.for_alert(rig.id, a.id) is None]
+            if not fresh:
+                continue
+            alert = min(fresh, key=lambda a: a.started_at)
+            try:
+                started.append(
+                    self.start(
+                        rig.id,
+                        reason=f"drift alert {alert.id}: {alert.summary}"[:500],
+                        trigger="drift",
+                        alert_id=alert.id,
+                    )
+                )
+            except RunInProgress:
+                continue  # the next check starts it once the rig is free
+        return started
+
+    def scheduled(self, rig_id: str) -> RunRecord | None:
+        """The cron job of ``rig_id``: start a scheduled run (skipped while one runs)."""
+        cron = self.rig(rig_id).recalibration.schedule_cron
+        try:
+            return self.start(rig_id, reason=f"schedule {cron}", trigger="schedule")
+        except RunInProgress:
+            log.warning("scheduled run of %s skipped: a run is in progress", rig_id)
+            return None
+
+    def install(self, scheduler: JobScheduler, *, poll_s: float = POLL_S) -> None:
+        """Add the drift check (every ``poll_s``) and each rig's ``schedule_cron`` job."""
+        scheduler.add_interval("recalibration-drift", self.check_drift, seconds=poll_s)
+        for rig in self.settings.rigs:
+            cron = rig.recalibration.schedule_cron
+            if cron and self.robots.get(rig.id) is not None:
+                scheduler.add_cron(
+                    f"recalibration-schedule-{rig.id}", self._cron_job(rig.id), cron=cron
+                )
+
+    def _cron_job(self, rig_id: str) -> Callable[[], object]:
+        return lambda: self.scheduled(rig_id)
+
+
+class JobScheduler(Protocol):
+    """The part of the daemon's scheduler (``service.daemon.scheduler``) used here."""
+
+    def add_interval(self, job_id: str, func: Callable[[], object], *, seconds: float) -> None:
+        """Run ``func`` every ``seconds``."""
+
+    def add_cron(self, job_id: str, func: Callable[[], object], *, cron: str) -> None:
+        """Run ``func`` on a 5-field crontab, in UTC."""

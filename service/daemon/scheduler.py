@@ -11,6 +11,7 @@ Add jobs before :meth:`JobScheduler.start` or after; an id added twice replaces 
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import time
@@ -20,6 +21,7 @@ from datetime import UTC, datetime
 from typing import Any, Protocol
 
 from apscheduler.executors.pool import ThreadPoolExecutor
+from apscheduler.jobstores.base import JobLookupError
 from apscheduler.schedulers.background import BackgroundScheduler
 from apscheduler.triggers.cron import CronTrigger
 
@@ -76,6 +78,9 @@ class BackgroundJobScheduler:
     """APScheduler 3's ``BackgroundScheduler``: jobs in a pool of ``max_workers`` threads."""
 
     def __init__(self, *, max_workers: int = 4, misfire_grace_s: float = 60.0) -> None:
+        # APScheduler logs every run at INFO (a line a second for delivery); keep its warnings
+        logging.getLogger("apscheduler.executors").setLevel(logging.WARNING)
+        logging.getLogger("apscheduler.scheduler").setLevel(logging.WARNING)
         self._s: Any = BackgroundScheduler(
             timezone=UTC,
             executors={"default": ThreadPoolExecutor(max_workers=max_workers)},
@@ -86,23 +91,33 @@ class BackgroundJobScheduler:
             },
         )
 
+    def _drop(self, job_id: str) -> None:
+        # replace_existing does not see jobs added before start (APScheduler keeps them pending)
+        with contextlib.suppress(JobLookupError):
+            self._s.remove_job(job_id)
+
     def add_interval(self, job_id: str, func: Job, *, seconds: float) -> None:
         _check_interval(job_id, seconds)
+        self._drop(job_id)
         self._s.add_job(
             _guarded(job_id, func),
             "interval",
             seconds=seconds,
             id=job_id,
+            name=job_id,
             max_instances=1,
             coalesce=True,
             replace_existing=True,
         )
 
     def add_cron(self, job_id: str, func: Job, *, cron: str) -> None:
+        trigger = cron_trigger(cron)
+        self._drop(job_id)
         self._s.add_job(
             _guarded(job_id, func),
-            cron_trigger(cron),
+            trigger,
             id=job_id,
+            name=job_id,
             max_instances=1,
             coalesce=True,
             replace_existing=True,

@@ -3,11 +3,24 @@ and PostgreSQL: rows, outbox entries per sink, the activation hook, rig events."
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import base64
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
 from datetime import UTC, datetime
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
+from typing import Any
 
+import httpx
 import pytest
+import standardwebhooks
+import yaml
 from sqlalchemy import func, select
 
 from service.alerts.episode_alerts import (
@@ -281,3 +294,213 @@ def test_no_sinks_still_records_the_alert(db_url: str) -> None:
         assert uow.session.scalar(select(func.count(OutboxEvent.id))) == 0
         assert [a.id for a in uow.alerts.firing(RIG)] == [ev.alert.id]
     d.dispose()
+
+
+# A real server: kill -9 between the outbox write and the delivery; a hanging receiver ----------
+
+SECRET = "whsec_" + base64.b64encode(bytes(range(7, 39))).decode()
+TOKENS = {"read": "dev-read-token", "ingest": "dev-ingest-token", "admin": "dev-admin-token"}
+CALWATCH = Path(sys.executable).with_name("calwatch")
+#: a request of the API must answer well within the 10 s the hanging delivery may take
+MAX_LATENCY_S = 2.0
+
+
+class Receiver:
+    """A webhook receiver on a local port: records every request; ``mode`` says what it does
+    (``hang``: hold the request until ``release`` is set, then answer 503; ``503``; ``200``)."""
+
+    def __init__(self) -> None:
+        self.mode = "hang"
+        self.requests: list[tuple[dict[str, str], bytes, int]] = []
+        self.hung = threading.Event()
+        self.release = threading.Event()
+        self.accepted = threading.Event()
+        rx = self
+
+        class Handler(BaseHTTPRequestHandler):
+            def do_POST(self) -> None:
+                body = self.rfile.read(int(self.headers.get("content-length", "0")))
+                status = 200 if rx.mode == "200" else 503
+                if rx.mode == "hang":
+                    rx.hung.set()
+                    rx.release.wait(timeout=30.0)
+                rx.requests.append(({k.lower(): v for k, v in self.headers.items()}, body, status))
+                self.send_response(status)
+                self.send_header("content-length", "0")
+                self.end_headers()
+                if status == 200:
+                    rx.accepted.set()
+
+            def log_message(self, *args: object) -> None:
+                pass
+
+        self.server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self.url = f"http://127.0.0.1:{self.server.server_address[1]}/hook"
+        self.thread = threading.Thread(target=self.server.serve_forever, daemon=True)
+        self.thread.start()
+
+    def close(self) -> None:
+        self.release.set()
+        self.server.shutdown()
+        self.server.server_close()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Server:
+    """``calwatch serve`` in a subprocess."""
+
+    def __init__(self, config: Path, log: Path) -> None:
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.log = log.open("ab")
+        self.proc = subprocess.Popen(
+            [str(CALWATCH), "serve", "--config", str(config), "--port", str(self.port)],
+            stdout=self.log,
+            stderr=subprocess.STDOUT,
+        )
+        self.client = httpx.Client(base_url=self.url, timeout=10.0, trust_env=False)
+        deadline = time.monotonic() + 90.0
+        while True:
+            assert self.proc.poll() is None, log.read_text()[-3000:]
+            try:
+                if self.client.get("/healthz", timeout=1.0).status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            assert time.monotonic() < deadline, "calwatch serve did not come up in 90 s"
+            threading.Event().wait(0.1)
+
+    def request(self, method: str, path: str, role: str, **kw: Any) -> tuple[httpx.Response, float]:
+        t0 = time.perf_counter()
+        r = self.client.request(
+            method, path, headers={"Authorization": f"Bearer {TOKENS[role]}"}, **kw
+        )
+        return r, time.perf_counter() - t0
+
+    def kill9(self) -> None:
+        os.kill(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(timeout=30)
+        self.client.close()
+        self.log.close()
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+        self.client.close()
+        self.log.close()
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not predicate():
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        threading.Event().wait(0.05)
+
+
+def outbox_row(url: str) -> OutboxEvent | None:
+    d = Database(url, clock=time.time)
+    try:
+        with d.read() as uow:
+            row = uow.session.scalars(select(OutboxEvent).order_by(OutboxEvent.id)).first()
+            if row is not None:
+                uow.session.expunge(row)
+            return row
+    finally:
+        d.dispose()
+
+
+def test_real_server_killed_before_delivery_delivers_after_restart_and_never_blocks_requests(
+    tmp_path: Path, record_property: Callable[[str, object], None]
+) -> None:
+    """Acceptance 2 and 5 on a real ``calwatch serve`` with its embedded database (SQLite; two
+    server starts cost ~10 s each on a busy machine, so PostgreSQL's restart path is covered
+    in-process: tests/storage/test_outbox.py, tests/api/test_alerts_api.py).
+
+    The import of a version lacking camera ``side`` writes ``calibration_missing`` and its
+    outbox entry in the import's transaction. The receiver hangs on the delivery; meanwhile API
+    reads and episode starts answer at once (acceptance 5). The receiver then answers 503, the
+    server is killed with SIGKILL before any delivery succeeded, restarted, and delivers the
+    event under the same ``webhook-id``, signed so that ``standardwebhooks`` verifies it.
+    """
+    db_url = f"sqlite:///{tmp_path}/calwatch.db"
+    rx = Receiver()
+    settings = yaml.safe_load(EXAMPLE.read_text())
+    settings.update(
+        database_url=db_url,
+        spool_dir=str(tmp_path / "spool"),
+        alerts=[{"kind": "webhook", "name": "ops-hook", "url": rx.url, "secret": SECRET}],
+    )
+    config = tmp_path / "calwatch.yaml"
+    config.write_text(yaml.safe_dump(settings))
+    log = tmp_path / "serve.log"
+    rig = load_settings(EXAMPLE, {}).rigs[0]
+    cams = [c.to_json() for c in nominal_cameras(rig) if c.camera_id != "side"]
+    server = Server(config, log)
+    try:
+        before = [server.request("GET", "/v1/status", "read")[1] for _ in range(5)]
+        r, _ = server.request(
+            "POST", "/v1/rigs/arm-1/calibrations?activate=true", "admin", json={"cameras": cams}
+        )
+        assert r.status_code == 201, r.text
+        assert rx.hung.wait(timeout=30.0), "the delivery job never called the receiver"
+        during = []
+        for i in range(8):
+            r, dt = server.request("GET", "/v1/status", "read")
+            assert r.status_code == 200
+            during.append(dt)
+            r, dt = server.request(
+                "POST",
+                "/v1/rigs/arm-1/episodes",
+                "ingest",
+                json={"episode_id": f"ep-{i}", "started_at": 1_765_000_000.0 + i},
+            )
+            assert r.status_code == 201, r.text
+            during.append(dt)
+        r, dt = server.request("GET", "/v1/alerts?state=firing", "read")
+        during.append(dt)
+        assert rx.requests == [] and not rx.release.is_set()  # still hanging all along
+        (alert,) = r.json()["alerts"]
+        assert alert["kind"] == "calibration_missing" and alert["camera_id"] == "side"
+        record_property("latency_before_max_s", max(before))
+        record_property("latency_during_hang_max_s", max(during))
+        record_property("latency_during_hang_median_s", sorted(during)[len(during) // 2])
+        assert max(during) < MAX_LATENCY_S, (before, during)
+        rx.mode = "503"
+        rx.release.set()
+        wait_for(
+            lambda: (row := outbox_row(db_url)) is not None and row.last_status == 503,
+            30.0,
+            "the 503 to be recorded",
+        )
+        server.kill9()
+        row = outbox_row(db_url)
+        assert row is not None and row.delivered_at is None and row.attempts == 1
+    finally:
+        server.stop()
+    rx.mode = "200"
+    server = Server(config, log)
+    try:
+        assert rx.accepted.wait(timeout=30.0), log.read_text()[-3000:]
+    finally:
+        server.stop()
+        rx.close()
+    event_id = f"{alert['id']}.firing"
+    assert [h["webhook-id"] for h, _, _ in rx.requests] == [event_id, event_id]
+    assert [s for _, _, s in rx.requests] == [503, 200]
+    headers, body, _ = rx.requests[-1]
+    payload = standardwebhooks.Webhook(SECRET).verify(body, headers)
+    assert payload["type"] == "calwatch.alert.firing"
+    assert payload["data"]["kind"] == "calibration_missing"
+    assert payload["data"]["camera_id"] == "side"
+    row = outbox_row(db_url)
+    assert row is not None and row.delivered_at is not None and row.attempts == 2

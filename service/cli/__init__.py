@@ -42,6 +42,10 @@ def _register() -> None:
     from service.cli import export
 
     app.command("export")(export.export)
+    from service.cli import capture, status_cmd
+
+    app.command("capture")(capture.capture)
+    app.command("status")(status_cmd.status)
 
 
 def main() -> None:

@@ -45,7 +45,7 @@ log = logging.getLogger("calwatch.metrics")
 INGEST_OUTCOMES = ("queued", "sampled_out", "rejected")
 
 # No ``*_created`` series: a unitless extra family per counter that no dashboard here reads.
-disable_created_metrics()
+disable_created_metrics()  # type: ignore[no-untyped-call]
 
 #: Process-wide instruments (counters and histograms), exposed beside the storage gauges.
 INSTRUMENTS = CollectorRegistry(auto_describe=True)

@@ -1,0 +1,111 @@
+"""Drift starts exactly one run per firing alert; schedule_cron fires at its time (injected clock)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from datetime import UTC, datetime
+
+from recal_helpers import example_rig, seed
+
+from service.alerts.rules import Alert, AlertKind, Severity
+from service.config import Settings
+from service.daemon.scheduler import ManualScheduler
+from service.recalibration.collector import FrameCollectors
+from service.recalibration.manager import Recalibrations
+from service.robots import SimClock, SimRobot
+from service.storage import Database
+
+
+class Deferred:
+    """A spawn that keeps the work instead of running it (the run stays queued)."""
+
+    def __init__(self) -> None:
+        self.jobs: list[Callable[[], None]] = []
+
+    def __call__(self, work: Callable[[], None]) -> None:
+        self.jobs.append(work)
+
+
+def _manager(db: Database, spawn: Deferred, **recal: object) -> Recalibrations:
+    rig = example_rig()
+    rig = rig.model_copy(update={"recalibration": rig.recalibration.model_copy(update=recal)})
+    seed(db, rig)
+    return Recalibrations(
+        db=db,
+        settings=Settings(rigs=[rig]),
+        collectors=FrameCollectors(),
+        robots={rig.id: SimRobot(clock=SimClock())},
+        clock=SimClock(),
+        spawn=spawn,
+    )
+
+
+def _fire(db: Database, camera_id: str, kind: AlertKind) -> str:
+    with db.write() as uow:
+        a = uow.alerts.add(
+            Alert(
+                id="new", rig_id="arm-1", camera_id=camera_id, kind=kind,
+                severity=Severity.WARNING, summary=f"{camera_id} drifted", started_at=db.clock(),
+            )
+        )  # fmt: skip
+    return a.id
+
+
+def _end(db: Database, run_id: int) -> None:
+    with db.write() as uow:
+        uow.recalibrations.finish(run_id, state="failed", error={"code": "x", "message": "x"})
+
+
+def test_drift_starts_exactly_one_run_per_firing_alert(sqlite_db: Database) -> None:
+    spawn = Deferred()
+    mgr = _manager(sqlite_db, spawn, auto_on_drift=True)
+    assert mgr.check_drift() == []
+    a1 = _fire(sqlite_db, "overhead", AlertKind.FIXED_TAG_DRIFT)
+    first = mgr.check_drift()
+    assert [r.alert_id for r in first] == [a1] and first[0].trigger == "drift"
+    assert mgr.check_drift() == []  # the run is still going
+    _end(sqlite_db, first[0].id)
+    assert mgr.check_drift() == []  # the alert still fires, but it has had its run
+    a2 = _fire(sqlite_db, "wrist", AlertKind.WRIST_KINEMATIC_DRIFT)
+    second = mgr.check_drift()
+    assert [r.alert_id for r in second] == [a2]
+    _end(sqlite_db, second[0].id)
+    assert mgr.check_drift() == []
+    with sqlite_db.read() as uow:
+        assert len(uow.recalibrations.list("arm-1")) == 2
+    assert len(spawn.jobs) == 2
+
+
+def test_no_drift_runs_without_auto_on_drift(sqlite_db: Database) -> None:
+    mgr = _manager(sqlite_db, Deferred(), auto_on_drift=False)
+    _fire(sqlite_db, "overhead", AlertKind.FIXED_TAG_DRIFT)
+    assert mgr.check_drift() == []
+
+
+def test_schedule_cron_fires_at_the_configured_time(sqlite_db: Database) -> None:
+    spawn = Deferred()
+    mgr = _manager(sqlite_db, spawn, schedule_cron="0 6 * * *", auto_on_drift=False)
+    now = [datetime(2026, 12, 14, 5, 59, 0, tzinfo=UTC).timestamp()]
+    jobs = ManualScheduler(lambda: now[0])
+    mgr.install(jobs)
+    jobs.start()
+    assert "recalibration-schedule-arm-1" in jobs.job_ids()
+    now[0] += 59.0  # 05:59:59
+    jobs.run_due()
+    with sqlite_db.read() as uow:
+        assert uow.recalibrations.list("arm-1") == []
+    now[0] += 1.0  # 06:00:00
+    jobs.run_due()
+    with sqlite_db.read() as uow:
+        runs = uow.recalibrations.list("arm-1")
+    assert [(r.trigger, r.state) for r in runs] == [("schedule", "queued")]
+    # the next day at 06:00 again, not before
+    _end(sqlite_db, runs[0].id)
+    now[0] += 86_399.0
+    jobs.run_due()
+    with sqlite_db.read() as uow:
+        assert len(uow.recalibrations.list("arm-1")) == 1
+    now[0] += 1.0
+    jobs.run_due()
+    with sqlite_db.read() as uow:
+        assert len(uow.recalibrations.list("arm-1")) == 2

@@ -20,6 +20,7 @@ SAMPLE_PARAMS = {
     "cam": "wrist",
     "episode": "ep-1",
     "alert_id": "1",
+    "job_id": "1",
 }
 
 

@@ -30,34 +30,14 @@ router = APIRouter(prefix="/v1/rigs/{rig}/cameras/{cam}", tags=["intrinsics"])
 MAX_IMAGES = 300
 
 
-_MULTIPART_BODY = {
-    "content": {
-        "multipart/form-data": {
-            "schema": {
-                "type": "object",
-                "properties": {
-                    "images[]": {"type": "array", "items": {"type": "string", "format": "binary"}}
-                },
-                "required": ["images[]"],
-            }
-        }
-    }
-}
-
-
-@router.post(
-    "/intrinsics",
-    status_code=202,
-    dependencies=role("admin")["dependencies"],
-    openapi_extra={"x-required-role": "admin", "requestBody": _MULTIPART_BODY},
-)
+@router.post("/intrinsics", status_code=202, **role("admin"))
 async def submit_intrinsics(
     ctx: Ctx,
     rig: RigId,
     cam: Annotated[str, Path(description="camera id")],
     request: Request,
 ) -> JSONResponse:
-    """Queue a ChArUco intrinsics solve over the images (parts ``images[]``, PNG or JPEG).
+    """Queue a ChArUco intrinsics solve over the images (multipart parts ``images[]``).
 
     Answers 202 with the job; ``GET /v1/jobs/{id}`` follows it. The images must show the rig's
     configured board and have the camera's resolution, or the same aspect ratio (a binned

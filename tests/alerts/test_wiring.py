@@ -314,7 +314,6 @@ class Receiver:
         self.requests: list[tuple[dict[str, str], bytes, int]] = []
         self.hung = threading.Event()
         self.release = threading.Event()
-        self.accepted = threading.Event()
         rx = self
 
         class Handler(BaseHTTPRequestHandler):
@@ -328,8 +327,6 @@ class Receiver:
                 self.send_response(status)
                 self.send_header("content-length", "0")
                 self.end_headers()
-                if status == 200:
-                    rx.accepted.set()
 
             def log_message(self, *args: object) -> None:
                 pass
@@ -487,17 +484,23 @@ def test_real_server_killed_before_delivery_delivers_after_restart_and_never_blo
         assert row is not None and row.delivered_at is None and row.attempts == 1
     finally:
         server.stop()
+    event_id = f"{alert['id']}.firing"
     rx.mode = "200"
     server = Server(config, log)
     try:
-        assert rx.accepted.wait(timeout=30.0), log.read_text()[-3000:]
+        wait_for(
+            lambda: any(h["webhook-id"] == event_id and s == 200 for h, _, s in rx.requests),
+            60.0,
+            "the delivery after the restart",
+        )
     finally:
         server.stop()
         rx.close()
-    event_id = f"{alert['id']}.firing"
-    assert [h["webhook-id"] for h, _, _ in rx.requests] == [event_id, event_id]
-    assert [s for _, _, s in rx.requests] == [503, 200]
-    headers, body, _ = rx.requests[-1]
+    # (camera_stale events of the episodes' silent cameras may follow; they are other events)
+    mine = [(h, b, s) for h, b, s in rx.requests if h["webhook-id"] == event_id]
+    assert [s for _, _, s in mine] == [503, 200]
+    assert rx.requests[0][0]["webhook-id"] == event_id  # the first request was this event's
+    headers, body, _ = mine[-1]
     payload = standardwebhooks.Webhook(SECRET).verify(body, headers)
     assert payload["type"] == "calwatch.alert.firing"
     assert payload["data"]["kind"] == "calibration_missing"

@@ -116,3 +116,48 @@ def test_the_delivery_job_sends_the_outbox_through_the_configured_log_sink(
     assert line["type"] == "calwatch.alert.firing" and line["data"]["camera_id"] == "overhead"
     with daemon_any_db.db.read() as uow:
         assert uow.outbox.pending_count() == 0
+
+
+def test_camera_stale_while_an_episode_records(daemon_any_db: Daemon, api: TestClient) -> None:
+    """``monitoring.stale_after_s`` is 10 s (the default): cameras silent longer than that while
+    an episode records fire ``camera_stale``; a camera that sends again resolves it."""
+    sched = daemon_any_db.scheduler
+    assert isinstance(sched, ManualScheduler)
+    clock = daemon_any_db.db.clock
+    r = api.post(
+        "/v1/rigs/arm-1/episodes",
+        json={"episode_id": "ep-s", "started_at": clock()},
+        headers=auth("ingest"),
+    )
+    assert r.status_code == 201, r.text
+
+    def frame(camera: str, uid: str) -> None:
+        with daemon_any_db.db.write() as uow:
+            uow.frames.add(
+                rig_id="arm-1",
+                camera_id=camera,
+                frame_uid=uid,
+                episode_pk=None,
+                timestamp=clock(),
+                status="processed",
+                spool_path=None,
+                media_type=None,
+                received_at=uow.now(),
+            )
+
+    clock.advance(6.0)  # type: ignore[attr-defined]
+    frame("wrist", "w1")
+    clock.advance(5.0)  # type: ignore[attr-defined]
+    sched.run_due()
+    firing = api.get("/v1/alerts?state=firing", headers=auth("read")).json()["alerts"]
+    assert sorted(a["camera_id"] for a in firing if a["kind"] == "camera_stale") == [
+        "overhead",
+        "side",
+    ]
+    frame("overhead", "o1")
+    clock.advance(4.0)  # type: ignore[attr-defined]
+    sched.run_due()
+    firing = api.get("/v1/alerts?state=firing", headers=auth("read")).json()["alerts"]
+    assert [a["camera_id"] for a in firing if a["kind"] == "camera_stale"] == ["side"]
+    resolved = api.get("/v1/alerts?state=resolved", headers=auth("read")).json()["alerts"]
+    assert [(a["camera_id"], a["kind"]) for a in resolved] == [("overhead", "camera_stale")]

@@ -8,6 +8,7 @@ import typer
 
 from service.cli._common import fail
 from service.cli._daemon import describe_db_error, settings_or_exit, setup_logging
+from service.errors import InvalidConfig
 
 
 def serve(
@@ -23,6 +24,8 @@ def serve(
     setup_logging()
     try:
         daemon = build(settings)
+    except InvalidConfig as e:  # found while building (e.g. an alert sink's secret)
+        fail(f"{config}: {e.message}")
     except Exception as e:  # a database that does not answer or cannot be migrated
         fail(describe_db_error(settings.database_url, e))
     run(daemon, host=host, port=port)

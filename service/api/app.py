@@ -19,6 +19,7 @@ from service.api.routes import (
     intrinsics,
     jobs,
     pages,
+    recalibrations,
     reports,
     rigs,
     robot_states,
@@ -54,6 +55,7 @@ def create_app(*, settings: Settings, db: Database) -> FastAPI:
     app.include_router(reports.router)
     app.include_router(intrinsics.router)
     app.include_router(jobs.router)
+    app.include_router(recalibrations.router)
     app.state.jobs = IntrinsicsJobs(db=db, settings=settings)
     app.router.on_startup.append(app.state.jobs.resume)
     app.router.on_shutdown.append(app.state.jobs.close)

@@ -19,6 +19,7 @@ from service.daemon.analysis import EpisodeAnalyzer
 from service.daemon.pipeline import FrameCollectors, Pipeline
 from service.daemon.scheduler import JobScheduler, default_scheduler
 from service.recalibration.collector import FrameCollectors as RecalibrationCollectors
+from service.recalibration.manager import Recalibrations
 from service.storage import CameraRecord, Database, RigRecord, upgrade
 from service.storage.spool import Spool
 
@@ -106,13 +107,19 @@ def build(
     app.state.scheduler = jobs
     app.router.on_startup.append(jobs.start)
     app.router.on_shutdown.append(jobs.shutdown)
-    pipeline = build_pipeline(settings, db, collectors=RecalibrationCollectors())
+    collectors = RecalibrationCollectors()
+    pipeline = build_pipeline(settings, db, collectors=collectors)
     app.state.ingest = pipeline
     app.state.collectors = pipeline.collectors
     app.state.on_episode_ended = pipeline.analyzer.notify
     app.router.on_startup.append(pipeline.start)
     app.router.on_shutdown.append(pipeline.stop)
     app.state.metrics_render = metrics_exposition(settings, db, pipeline)
+    # recalibration: runs a crash left mid-way end interrupted (stop sent); drift and cron jobs
+    recalibrations = Recalibrations.from_settings(settings, db, collectors)
+    recalibrations.recover()
+    recalibrations.install(jobs)
+    app.state.recalibrations = recalibrations
     log.info("calwatch ready: %d rig(s) on %s", len(settings.rigs), db.dialect)
     return Daemon(
         settings=settings,

@@ -24,6 +24,7 @@ from service.errors import BadInput, NotFound, RunInProgress
 from service.recalibration.collector import FrameCollectors
 from service.recalibration.runner import RunEnv, execute_run, send_stop
 from service.robots.clock import Clock, WallClock
+from service.robots.factory import make_robot
 from service.robots.protocol import RobotAdapter
 from service.storage import Database
 from service.storage.repos.recalibrations import RunFinished, RunKind, RunRecord
@@ -62,6 +63,17 @@ class Recalibrations:
         self.spawn = spawn
         self.capture_timeout_s = capture_timeout_s
         self.validator = validator
+
+    @classmethod
+    def from_settings(
+        cls, settings: Settings, db: Database, collectors: FrameCollectors, **kw: Any
+    ) -> Recalibrations:
+        """The daemon's: a robot adapter per rig from its ``robot`` settings, wall clock."""
+        robots = {
+            r.id: make_robot(r.robot.model_dump(exclude_none=True), key=f"rigs[{i}].robot")
+            for i, r in enumerate(settings.rigs)
+        }
+        return cls(db=db, settings=settings, collectors=collectors, robots=robots, **kw)
 
     # -- starting ---------------------------------------------------------------------------
 

@@ -43,7 +43,7 @@ def test_a_robot_fault_fails_the_run_sends_stop_and_keeps_the_active_version(
     assert active_id(sqlite_db, sim.rig.id) == before
     assert firing_kinds(sqlite_db, sim.rig.id) == ["recalibration_failed"]
     # the rig is free again
-    sim.robot.faults.fail_on_move.clear()
+    mgr.spawn = lambda work: None
     assert mgr.start(sim.rig.id, reason="again").id != run.id
 
 

@@ -4,6 +4,7 @@ and PostgreSQL: rows, outbox entries per sink, the activation hook, rig events."
 from __future__ import annotations
 
 import base64
+import json
 import os
 import signal
 import socket
@@ -33,7 +34,7 @@ from service.alerts.episode_alerts import (
 from service.alerts.events import AlertEvent, EventType
 from service.alerts.policy import AlertPolicy
 from service.alerts.rules import AlertKind, AlertState, MetricResult, RuleConfig, Severity
-from service.config import load_settings, nominal_cameras
+from service.config import AlertSinkConfig, load_settings, nominal_cameras
 from service.daemon import rig_record
 from service.errors import NotFound
 from service.storage import Database, upgrade
@@ -507,3 +508,51 @@ def test_real_server_killed_before_delivery_delivers_after_restart_and_never_blo
     assert payload["data"]["camera_id"] == "side"
     row = outbox_row(db_url)
     assert row is not None and row.delivered_at is not None and row.attempts == 2
+
+
+def test_daemon_alerting_delivers_and_resends_to_alertmanager(db_url: str, tmp_path: Path) -> None:
+    """build_alerting on an injected clock: sinks from the config, the delivery job, and the
+    Alertmanager re-send of what fires (one request per period, endsAt renewed)."""
+    from service.alerts.delivery import DELIVERY_JOB_ID, RESEND_JOB_ID
+    from service.daemon.alerting import STALE_JOB_ID, build_alerting
+    from service.daemon.composition import open_database
+    from service.daemon.scheduler import ManualScheduler
+
+    sent: list[list[dict[str, Any]]] = []
+
+    def handler(req: httpx.Request) -> httpx.Response:
+        assert req.url.path == "/api/v2/alerts"
+        sent.append(json.loads(req.content))
+        return httpx.Response(200)
+
+    settings = load_settings(EXAMPLE, {}).model_copy(
+        update={
+            "database_url": db_url,
+            "alerts": [AlertSinkConfig(kind="alertmanager", url="http://am:9093")],
+        }
+    )
+    clock = Clock()
+    db = open_database(settings, clock=clock)
+    sched = ManualScheduler(clock)
+    alerting = build_alerting(
+        settings, db, sched, clock=clock, transport=httpx.MockTransport(handler)
+    )
+    try:
+        assert RESEND_JOB_ID in sched.job_ids()
+        sched.start()
+        (ev,) = analyse(db, "ep-1", drift(3.0))  # advances the clock 60 s
+        assert sched.run_due() == [DELIVERY_JOB_ID, RESEND_JOB_ID, STALE_JOB_ID]
+        delivered, resent = sent  # the event, then the re-send of what fires
+        assert delivered[0]["labels"]["camera"] == "overhead" and len(resent) == 1
+        clock.advance(60.0)
+        sched.run_due()
+        assert len(sent) == 3  # delivered once; re-sent every period while it fires
+        assert sent[-1][0]["labels"]["alertname"] == "CalwatchFixedTagDrift"
+        assert sent[-1][0]["endsAt"] > sent[0][0]["endsAt"]
+        with db.read() as uow:
+            assert uow.outbox.pending_count() == 0
+        assert ev.alert.id.isdigit()
+    finally:
+        sched.shutdown()
+        alerting.close()
+        db.dispose()

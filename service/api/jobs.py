@@ -102,11 +102,19 @@ class IntrinsicsJobs:
     # -- the worker -------------------------------------------------------------------------
 
     def resume(self) -> None:
-        """At start: jobs a stopped daemon left running are queued again, and the worker runs."""
-        with self.db.write() as uow:
-            for j in uow.jobs.unfinished(kind=KIND):
-                if j.state == "running":
-                    uow.jobs.requeue(j.id)
+        """At start: jobs a stopped daemon left running are queued again, and the worker runs.
+
+        A database that cannot answer yet (not migrated, unreachable) does not stop the
+        daemon from starting (readyz says what is wrong); the jobs wait for the next start.
+        """
+        try:
+            with self.db.write() as uow:
+                for j in uow.jobs.unfinished(kind=KIND):
+                    if j.state == "running":
+                        uow.jobs.requeue(j.id)
+        except Exception as e:
+            log.warning("intrinsics jobs not resumed: the database is not usable (%s)", e)
+            return
         self.wake()
 
     def wake(self) -> None:

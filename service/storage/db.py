@@ -16,9 +16,11 @@ from typing import Any
 
 from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
+from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.alerts.policy import AlertPolicy
+from service.errors import Unavailable
 from service.storage.uow import UnitOfWork
 
 #: Milliseconds a SQLite writer waits for the lock before giving up.
@@ -87,14 +89,18 @@ class Database:
 
     @contextmanager
     def write(self) -> Iterator[UnitOfWork]:
-        """A unit of work that may write: commits once at the end, rolls back on any error."""
-        with self._write() as session, session.begin():
+        """A unit of work that may write: commits once at the end, rolls back on any error.
+
+        A database that cannot be reached (connection refused or lost) raises
+        :class:`~service.errors.Unavailable` (503), not the driver's error.
+        """
+        with _unreachable_is_unavailable(self), self._write() as session, session.begin():
             yield UnitOfWork(session, clock=self.clock, alerting=self.alerting)
 
     @contextmanager
     def read(self) -> Iterator[UnitOfWork]:
-        """A read-only unit of work (rolled back at the end)."""
-        with self._read() as session:
+        """A read-only unit of work (rolled back at the end); unreachable -> Unavailable."""
+        with _unreachable_is_unavailable(self), self._read() as session:
             try:
                 yield UnitOfWork(session, clock=self.clock, alerting=self.alerting)
             finally:
@@ -111,3 +117,28 @@ class Database:
 
     def dispose(self) -> None:
         self.engine.dispose()
+
+
+@contextmanager
+def _unreachable_is_unavailable(db: Database) -> Iterator[None]:
+    """Turn "the database server is not there" into 503 ``unavailable``.
+
+    PostgreSQL: connection refused, the server shut down or restarted (the pool pre-pings, so
+    the next unit of work after it is back gets a fresh connection). SQLite: a lock held past
+    the busy timeout. Constraint violations and programming errors pass through unchanged.
+    """
+    try:
+        yield
+    except (OperationalError, InterfaceError) as e:
+        raise Unavailable(
+            f"the database ({db.dialect}) is not answering ({type(e.orig).__name__}); "
+            "retry shortly",
+            details={"database": db.dialect},
+        ) from e
+    except DBAPIError as e:
+        if e.connection_invalidated:
+            raise Unavailable(
+                f"the connection to the database ({db.dialect}) was lost; retry shortly",
+                details={"database": db.dialect},
+            ) from e
+        raise

@@ -75,8 +75,15 @@ class RigRepository:
         return rig
 
     def lock(self, rig_id: str) -> None:
-        """Serialise writers of one rig (row lock on PostgreSQL; SQLite writers already are)."""
-        row = self.s.scalars(select(Rig).where(Rig.id == rig_id).with_for_update()).first()
+        """Serialise writers of one rig (row lock on PostgreSQL; SQLite writers already are).
+
+        ``FOR NO KEY UPDATE``: lockers still queue behind each other, but the lock does not
+        conflict with the ``FOR KEY SHARE`` lock every insert referencing the rig takes (a
+        version, an episode, a frame). With ``FOR UPDATE``, an import that inserts a version
+        and then locks the rig to activate it deadlocks against another doing the same.
+        """
+        stmt = select(Rig).where(Rig.id == rig_id).with_for_update(key_share=True)
+        row = self.s.scalars(stmt).first()
         if row is None:
             raise NotFound(f"no rig {rig_id!r}", details={"rig_id": rig_id})
 

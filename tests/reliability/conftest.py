@@ -1,0 +1,1 @@
+"""Reliability tests: real ``calwatch serve`` processes (see rel_helpers.py)."""

@@ -171,7 +171,8 @@ class Server:
             threading.Event().wait(0.1)
 
     def tail(self, n: int = 3000) -> str:
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text(errors="replace")[-n:]
 
     def request(self, method: str, path: str, role: str, **kw: Any) -> httpx.Response:

@@ -85,6 +85,13 @@ class SimRig:
     def truth(self) -> list[CameraCalibration]:
         return true_cameras(self.scene, self.clock.now())
 
+    def track(self, t0_s: float, t1_s: float, rate_hz: float = 100.0) -> tuple[Array, Array]:
+        """The encoder's poses between two times at ``rate_hz`` (what robot states carry)."""
+        t = np.arange(np.ceil(t0_s * rate_hz), np.floor(t1_s * rate_hz) + 1) / rate_hz
+        return t, np.stack([self.robot.pose_at(float(x)) for x in t]) if t.size else np.zeros(
+            (0, 4, 4)
+        )
+
 
 def make_sim_rig(
     rig: RigConfig,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import struct
+import zlib
 from dataclasses import dataclass
 
 import cv2
@@ -77,6 +78,33 @@ def _jpeg_header(data: bytes) -> ImageHeader:
             return ImageHeader(media_type="image/jpeg", ext="jpg", width=w, height=h)
         i += 2 + length
     raise InvalidImage("the JPEG is truncated or has no frame header (SOF); send the whole file")
+
+
+def check_integrity(data: bytes, head: ImageHeader) -> None:
+    """422 unless the file is whole: every PNG chunk's CRC up to IEND, or a JPEG's end marker.
+
+    About 0.3 ms for a 720p PNG, against ~10 ms for decoding it: the request path checks this
+    and the detection worker decodes (a file that still fails to decode is marked ``failed``).
+    """
+    if head.media_type == "image/png":
+        i, n = len(_PNG), len(data)
+        while True:
+            if i + 12 > n:
+                raise InvalidImage("the PNG is truncated (no IEND chunk); send the whole file")
+            (length,) = struct.unpack(">I", data[i : i + 4])
+            end = i + 12 + length
+            if end > n:
+                raise InvalidImage("the PNG is truncated or corrupt (a chunk runs past the end)")
+            (crc,) = struct.unpack(">I", data[end - 4 : end])
+            if zlib.crc32(data[i + 4 : end - 4]) != crc:
+                raise InvalidImage(
+                    "the PNG is corrupt (a chunk's CRC does not match); send the file unaltered"
+                )
+            if data[i + 4 : i + 8] == b"IEND":
+                return
+            i = end
+    if not data.rstrip(b"\x00").endswith(b"\xff\xd9"):
+        raise InvalidImage("the JPEG is truncated (no end-of-image marker); send the whole file")
 
 
 def decode_gray(data: bytes) -> NDArray[np.uint8]:

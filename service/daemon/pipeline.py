@@ -1,8 +1,8 @@
 """Flows 1 and 2 of ARCHITECTURE.md: frames in, spooled, queued, detected, stored compactly.
 
 :meth:`Pipeline.accept` is what ``POST /v1/rigs/{rig}/frames`` calls (in a worker thread of the
-server): validate, offer the frame to a collecting recalibration, sample by timestamp, decode,
-reserve a queue slot (429 when none is free), write the image to the spool (fsync) and its row,
+server): validate, offer the frame to a collecting recalibration, sample by timestamp, check
+the file is whole (PNG chunk CRCs, JPEG end marker; decoding is the worker's), reserve a queue slot (429 when none is free), write the image to the spool (fsync) and its row,
 and only then answer ``queued``. A pool of detection threads (OpenCV and libapriltag release the
 GIL) takes queued frames, detects the fixed tags through the pinned calibration (inside the
 regions where the references put them, for fixed cameras), stores the detections and, for an
@@ -29,7 +29,7 @@ from sqlalchemy.exc import IntegrityError
 from service.calibration.model import PARENT_BASE, PARENT_EE, CameraCalibration, TagReference
 from service.config import CameraConfig, RigConfig, Settings
 from service.daemon.analysis import EpisodeAnalyzer, tag_json
-from service.daemon.images import decode_gray, image_header
+from service.daemon.images import check_integrity, decode_gray, image_header
 from service.errors import BadInput, CalwatchError, NotFound, QueueFull
 from service.monitoring.led import LedRegion, led_intensity
 from service.storage import Database
@@ -40,8 +40,9 @@ from service.vision.apriltag import DetectorConfig, TagDetection, detect_tags, e
 log = logging.getLogger("calwatch.pipeline")
 
 Gray = NDArray[np.uint8]
-#: Decoded images kept in memory for the first this many queued frames (the rest are re-read
-#: from the spool), so that a full queue of 720p frames does not hold gigabytes.
+#: Images (encoded bytes, or the gray image a recalibration already decoded) kept in memory for
+#: the first this many queued frames; the rest are re-read from the spool, so that a full queue
+#: of 720p frames does not hold gigabytes.
 IN_MEMORY_FRAMES = 64
 #: A robot state this close in time places the ee tag (and a wrist camera's tags) for the
 #: predicted-region search.
@@ -120,7 +121,7 @@ class Pipeline:
         self.detector = detector or DetectorConfig(
             family=next((r.fixed_tags.family for r in settings.rigs if r.fixed_tags), "tag36h11")
         )
-        self._items: deque[tuple[int, Gray | None]] = deque()
+        self._items: deque[tuple[int, Gray | bytes | None]] = deque()
         self._cv = threading.Condition()
         self._pending = 0  # queued or being detected
         self._busy = 0
@@ -223,7 +224,7 @@ class Pipeline:
         if not self._sampler.wants(key, meta.timestamp, rig.monitoring.sample_hz):
             return FrameAck(frame_id=uid, status="sampled_out")
         if gray is None:
-            gray = decode_gray(data)
+            check_integrity(data, head)  # the worker decodes
         episode = self._episode_of(rig_id, meta)
         self._reserve()
         try:
@@ -254,7 +255,8 @@ class Pipeline:
             raise
         self._sampler.kept(key, meta.timestamp)
         with self._cv:
-            self._items.append((pk, gray if len(self._items) < IN_MEMORY_FRAMES else None))
+            keep = gray if gray is not None else data
+            self._items.append((pk, keep if len(self._items) < IN_MEMORY_FRAMES else None))
             self._cv.notify()
         return FrameAck(frame_id=uid, status="queued")
 
@@ -296,11 +298,11 @@ class Pipeline:
                     self._cv.wait()
                 if self._stopping:
                     return
-                pk, gray = self._items.popleft()
+                pk, image = self._items.popleft()
                 self._busy += 1
             t0 = time.perf_counter()
             try:
-                episode_pk = self.process(pk, gray)
+                episode_pk = self.process(pk, image)
             except Exception:
                 log.exception("frame %d: detection failed", pk)
                 episode_pk = None
@@ -313,7 +315,7 @@ class Pipeline:
             if episode_pk is not None:
                 self.analyzer.notify(episode_pk)
 
-    def process(self, pk: int, gray: Gray | None = None) -> int | None:
+    def process(self, pk: int, image: Gray | bytes | None = None) -> int | None:
         """Detect one spooled frame and store its detections; returns its episode's key."""
         with self.db.read() as uow:
             frame = uow.frames.get(pk)
@@ -335,10 +337,14 @@ class Pipeline:
         error: str | None = None
         data: dict[str, Any] = {"tags": []}
         try:
-            if gray is None:
-                if frame.spool_path is None:
-                    raise BadInput("the frame's spooled image is gone")
-                gray = decode_gray(self.spool.read(frame.spool_path))
+            if isinstance(image, np.ndarray):
+                gray = image
+            else:
+                if image is None:
+                    if frame.spool_path is None:
+                        raise BadInput("the frame's spooled image is gone")
+                    image = self.spool.read(frame.spool_path)
+                gray = decode_gray(image)
             cal = version.camera(frame.camera_id) if version else None
             if rig is None or cam_cfg is None:
                 data["reason"] = "camera_not_configured"

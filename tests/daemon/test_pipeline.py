@@ -162,6 +162,7 @@ def test_flagged_episode_images_are_kept_then_expire(tmp_path: Path, clock: Any)
             for k in range(3):
                 _frame(http, "fixed", T0 + 0.2 * k, _png(_render(0.2 * k, k)), "ep-clean")
             _end(http, "ep-clean", T0 + 1)
+            assert d.pipeline is not None and d.pipeline.drain(60)  # references established
             bumped = scene((bump_camera("fixed", 5.0, [0.003, 0.0, 0.0], [0, 0, 0]),))
             _start(http, "ep-bumped", T0 + 10)
             for k in range(3):

@@ -30,6 +30,14 @@ from service.vision.charuco import drop_reason
 N_SEEDS = 50
 N_POSES = 15
 NOISE_PX = 0.2
+#: Each setup gets its own rigs (eye-to-hand on the same seeds as eye-in-hand is the same
+#: problem with the frames swapped and gives the same numbers).
+SEED_OFFSET = {
+    "eye-in-hand": 0,
+    "eye-to-hand": 2000,
+    "robot-world": 1000,
+    "eye-in-hand+robot-noise": 0,
+}
 
 
 def _err(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
@@ -49,7 +57,7 @@ def _scenario(
     for seed in seeds:
         v = render_setup(
             setup,
-            seed + (1000 if name == "robot-world" else 0),
+            seed + SEED_OFFSET[name],
             n_poses=N_POSES,
             robot_noise=robot_noise,
         )

@@ -38,7 +38,8 @@ def _err(A: np.ndarray, B: np.ndarray) -> tuple[float, float]:
 def test_refinement_beats_closed_form_and_knows_its_uncertainty(setup: str) -> None:
     refined, best_cf, sig_t, sig_r = [], [], [], []
     for seed in SEEDS:
-        v = render_setup(setup, seed, n_poses=15)
+        # Distinct rigs per setup: on the same seeds eye-to-hand is eye-in-hand with frames swapped.
+        v = render_setup(setup, seed + (2000 if setup == "eye-to-hand" else 0), n_poses=15)
         # Realistic corner noise: 0.2 px per axis on the rendered detections (anchors 2.6 "B").
         dets = v.detections(noise_px=0.2, seed=seed)
         r = calibrate_handeye(

@@ -46,6 +46,10 @@ def _register() -> None:
 
     app.command("capture")(capture.capture)
     app.command("status")(status_cmd.status)
+    from service.cli import recalibrate
+
+    app.command("recalibrate")(recalibrate.recalibrate)
+    app.command("validate")(recalibrate.validate)
 
 
 def main() -> None:

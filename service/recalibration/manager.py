@@ -69,10 +69,13 @@ class Recalibrations:
         cls, settings: Settings, db: Database, collectors: FrameCollectors, **kw: Any
     ) -> Recalibrations:
         """The daemon's: a robot adapter per rig from its ``robot`` settings, wall clock."""
+        from service.recalibration.validation_run import make_validator
+
         robots = {
             r.id: make_robot(r.robot.model_dump(exclude_none=True), key=f"rigs[{i}].robot")
             for i, r in enumerate(settings.rigs)
         }
+        kw.setdefault("validator", make_validator())
         return cls(db=db, settings=settings, collectors=collectors, robots=robots, **kw)
 
     # -- starting ---------------------------------------------------------------------------

@@ -156,6 +156,27 @@ def test_kill_9_mid_run_leaves_it_interrupted_with_stop_sent(tmp_path: Path, bri
         assert run["error"]["code"] == "interrupted" and run["error"]["stop_sent"] is True
         assert _stops(bridge) == stops + 1
         assert c.get("/rigs/arm-1/calibrations/active", headers=ADMIN).json()["id"] == active
-        r = c.post("/rigs/arm-1/recalibrations", json={"reason": "again"}, headers=ADMIN)
-        assert r.status_code == 202, r.text
-        assert r.json()["run_id"] != run_id
+        # a new run can start: through the CLI, which follows it to its end. No capture worker
+        # sends frames here, so it fails naming the silent cameras (exit 1).
+        cli = subprocess.run(
+            [str(CALWATCH), "recalibrate", "--config", str(config), "--rig", "arm-1", "--watch",
+             "--url", base],
+            env={**os.environ, "CALWATCH_TOKEN": "dev-admin-token"},
+            capture_output=True, text=True, timeout=120, cwd=ROOT,
+        )  # fmt: skip
+        assert cli.returncode == 1, cli.stdout + cli.stderr
+        assert "failed" in cli.stdout and "wrist" in cli.stdout, cli.stdout
+        runs = c.get("/rigs/arm-1/recalibrations", headers=ADMIN).json()["recalibrations"]
+        assert [r["state"] for r in runs] == ["failed", "interrupted"]
+        assert runs[0]["error"]["code"] == "camera_silent"
+        assert c.get("/rigs/arm-1/calibrations/active", headers=ADMIN).json()["id"] == active
+
+
+def test_the_cli_refuses_a_rig_the_config_does_not_have(tmp_path: Path) -> None:
+    cli = subprocess.run(
+        [str(CALWATCH), "recalibrate", "--config", str(EXAMPLE), "--rig", "arm-9"],
+        env={**os.environ, "CALWATCH_TOKEN": "x"},
+        capture_output=True, text=True, timeout=60, cwd=ROOT,
+    )  # fmt: skip
+    assert cli.returncode == 2
+    assert "arm-9" in cli.stderr + cli.stdout and "arm-1" in cli.stderr + cli.stdout

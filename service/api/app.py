@@ -42,7 +42,7 @@ def create_app(*, settings: Settings, db: Database) -> FastAPI:
     app.state.authenticator = Authenticator(settings.auth.tokens)
     errors.install(app)
     app.include_router(health.router)
-    app.include_router(metrics_routes.router)
+    app.include_router(metrics_routes.router(public=settings.metrics.public))
     app.include_router(pages.router)
     app.include_router(rigs.router)
     app.include_router(calibrations.router)

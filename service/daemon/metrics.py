@@ -8,6 +8,8 @@ Instruments (process-wide, call them from any thread)::
         detect(...)
     ROBOT_STATES.labels(rig).inc(n)
 
+Episode verdicts are the ``calwatch_episodes{status}`` gauge, read from storage.
+
 The gauges come from storage when Prometheus scrapes (:class:`StorageCollector`): drift values
 and thresholds per camera (the newest metric of each kind, in base units: metres, radians,
 seconds, pixels), episodes by status, firing alerts by kind and severity, recalibration runs
@@ -68,12 +70,6 @@ ROBOT_STATES = Counter(
     "calwatch_ingest_robot_states",
     "Robot states accepted by POST /v1/rigs/{rig}/robot-states.",
     ["rig"],
-    registry=INSTRUMENTS,
-)
-EPISODES_ANALYZED = Counter(
-    "calwatch_episodes_analyzed",
-    "Episode analyses finished, by verdict (ok, flagged, insufficient_data).",
-    ["rig", "verdict"],
     registry=INSTRUMENTS,
 )
 

@@ -14,6 +14,8 @@ from service.api import ROLE_RANK, Authenticator, Requires
 from service.config import TokenConfig
 
 OPEN = {"/healthz", "/readyz", "/openapi.json", "/docs", "/docs/oauth2-redirect", "/redoc"}
+#: The status page checks its token itself (cookie or ?token=, HTML answers): test_status_page.py
+SELF_CHECKED = {"/"}
 SAMPLE_PARAMS = {
     "rig": "arm-1",
     "version_id": "1",
@@ -21,6 +23,7 @@ SAMPLE_PARAMS = {
     "episode": "ep-1",
     "alert_id": "1",
     "job_id": "1",
+    "run": "1",
 }
 
 
@@ -44,7 +47,7 @@ def walk(routes) -> list[APIRoute]:
 def api_routes(app) -> list[tuple[str, str, str]]:
     out = []
     for route in walk(app.routes):
-        if route.path in OPEN:
+        if route.path in OPEN or route.path in SELF_CHECKED:
             continue
         r = declared_role(route)
         assert r is not None, f"{sorted(route.methods)} {route.path} declares no role"
@@ -60,7 +63,7 @@ def test_every_route_declares_a_role_and_enforces_it(client: TestClient) -> None
     # Every operation of the OpenAPI schema is among the walked routes.
     schema_ops = {
         (m.upper(), p) for p, ops in client.app.openapi()["paths"].items() for m in ops
-    } - {("GET", p) for p in OPEN}
+    } - {("GET", p) for p in OPEN | SELF_CHECKED}
     walked = {(m, r.path) for r in walk(client.app.routes) for m in r.methods}
     assert schema_ops <= walked
     assert len(routes) >= 14

@@ -21,7 +21,6 @@ from service.daemon.metrics import DETECTION_SECONDS, count_frame, drift_metric_
 COUNTS = {
     "calwatch_ingest_frames",
     "calwatch_ingest_robot_states",
-    "calwatch_episodes_analyzed",
     "calwatch_episodes",
     "calwatch_alerts_firing",
     "calwatch_recalibration_runs",

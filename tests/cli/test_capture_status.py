@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 from service.cli import _register, app
 from service.config import load_settings, nominal_cameras, nominal_tag_references
 from service.daemon import Daemon, build
+from service.daemon.metrics import INSTRUMENTS
 from service.sim.render import render_frame
 from service.sim.scenarios import tabletop
 from service.storage.tables import Frame
@@ -74,7 +75,13 @@ def _cli(args: list[str], token: str | None) -> Any:
     return CliRunner().invoke(app, args, env=env)
 
 
+def _count(outcome: str) -> float:
+    labels = {"rig": "arm-1", "camera": "wrist", "outcome": outcome}
+    return INSTRUMENTS.get_sample_value("calwatch_ingest_frames_total", labels) or 0.0
+
+
 def test_capture_pushes_a_files_frames_in_robot_time(video: Path, daemon: Daemon) -> None:
+    before = {o: _count(o) for o in ("queued", "sampled_out")}
     with live_server(daemon.app) as url:
         r = _cli(
             [
@@ -93,6 +100,9 @@ def test_capture_pushes_a_files_frames_in_robot_time(video: Path, daemon: Daemon
     assert len(stamps) == N_FRAMES // 2
     expected = START_S + OFFSET_S + np.arange(0, N_FRAMES, 2) / FPS
     assert np.allclose(stamps, expected, atol=1e-3)
+    # and /metrics counted them by outcome
+    assert _count("queued") - before["queued"] == N_FRAMES // 2
+    assert _count("sampled_out") - before["sampled_out"] == N_FRAMES // 2
 
 
 def test_capture_bad_input_is_one_line(video: Path, daemon: Daemon, tmp_path: Path) -> None:

@@ -22,7 +22,13 @@ from starlette.formparsers import MultiPartException, MultiPartParser
 
 from service.api.auth import role
 from service.api.context import RigId
-from service.errors import BadInput, PayloadTooLarge, Unavailable, UnsupportedMediaType
+from service.errors import (
+    BadInput,
+    CalwatchError,
+    PayloadTooLarge,
+    Unavailable,
+    UnsupportedMediaType,
+)
 
 router = APIRouter(prefix="/v1/rigs/{rig}", tags=["ingest"])
 
@@ -164,10 +170,20 @@ async def post_frame(request: Request, rig: RigId) -> JSONResponse:
         await form.close()
     if not data:
         raise BadInput("the image part is empty; send the encoded PNG or JPEG bytes")
-    ack = await run_in_threadpool(
-        ingest.accept,
-        rig,
-        ingest.meta(meta["camera_id"], meta["timestamp"], meta["episode_id"], meta["frame_id"]),
-        data,
-    )
+    from service.daemon.metrics import count_frame  # here: the daemon package imports the API
+
+    try:
+        ack = await run_in_threadpool(
+            ingest.accept,
+            rig,
+            ingest.meta(meta["camera_id"], meta["timestamp"], meta["episode_id"], meta["frame_id"]),
+            data,
+        )
+    except CalwatchError:
+        # labels only for configured cameras: a client's made-up ids must not grow the series
+        cfg = request.app.state.ctx.settings.rig(rig)
+        if cfg is not None and cfg.camera(meta["camera_id"]) is not None:
+            count_frame(rig, meta["camera_id"], "rejected")
+        raise
+    count_frame(rig, meta["camera_id"], ack.status)
     return JSONResponse({"frame_id": ack.frame_id, "status": ack.status}, status_code=202)

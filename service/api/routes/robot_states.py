@@ -114,4 +114,7 @@ def post_robot_states(ctx: Ctx, rig: RigId, body: RobotStatesIn) -> dict[str, An
             for i, s in enumerate(body.states)
         ]
         n = uow.robot_states.add_many(rig, rows)
+    from service.daemon.metrics import ROBOT_STATES  # here: the daemon package imports the API
+
+    ROBOT_STATES.labels(rig).inc(n)
     return {"accepted": n}

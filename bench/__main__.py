@@ -44,6 +44,7 @@ BUDGETS: dict[str, tuple[float, bool]] = {
     "drift": (120.0, True),
     "handeye": (150.0, True),
     "robot": (60.0, False),
+    "recalibration": (240.0, False),
     "alerts": (60.0, False),
     "fleet": (120.0, False),
     "memory": (60.0, False),

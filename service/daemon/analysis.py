@@ -133,6 +133,8 @@ class EpisodeAnalyzer:
         self._lock = threading.Lock()  # one analysis at a time
         self._thread: threading.Thread | None = None
         self._last_retention = float("-inf")
+        self._purge: list[str] = []  # spool files whose rows no longer reference them
+        self._purge_lock = threading.Lock()
 
     def start(self) -> None:
         self._stop.clear()
@@ -174,7 +176,16 @@ class EpisodeAnalyzer:
             verdict = self.analyse(pk)
             if verdict is not None:
                 out.append(verdict)
+        self.purge()
         return out
+
+    def purge(self) -> int:
+        """Delete the image files of analysed episodes (their rows forgot them already)."""
+        with self._purge_lock:
+            paths, self._purge = self._purge, []
+        for rel in paths:
+            self.spool.delete(rel)
+        return len(paths)
 
     def analyse(self, episode_pk: int) -> str | None:
         """Analyse one episode if it is ready; returns its status, or None if not ready."""
@@ -291,8 +302,8 @@ class EpisodeAnalyzer:
             )
             images = [] if keep_images else uow.frames.images_of_episode(episode_pk)
             uow.frames.forget_images([pk for pk, _ in images])
-        for _, rel in images:
-            self.spool.delete(rel)
+        with self._purge_lock:
+            self._purge.extend(rel for _, rel in images)  # deleted off the verdict's path
         log.info(
             "episode %s/%s analysed: %s (%d metrics)",
             ep.rig_id,

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from datetime import datetime
 from typing import Any
 
-from sqlalchemy import delete, select
+from sqlalchemy import Text, cast, delete, select
 from sqlalchemy.orm import Session
 
 from service.storage.tables import Detection
@@ -50,16 +51,21 @@ class DetectionRepository:
 
     def of_episode(self, episode_pk: int) -> list[DetectionRecord]:
         """In time order."""
-        rows = self.s.scalars(
-            select(Detection)
+        rows = self.s.execute(
+            select(
+                Detection.frame_id,
+                Detection.camera_id,
+                Detection.timestamp,
+                cast(Detection.data, Text),
+            )
             .where(Detection.episode_pk == episode_pk)
             .order_by(Detection.timestamp, Detection.id)
-        )
+        ).all()
+        # JSON text parsed in one call (one call per row costs several times more)
+        data = json.loads("[" + ",".join(r[3] for r in rows) + "]") if rows else []
         return [
-            DetectionRecord(
-                frame_pk=r.frame_id, camera_id=r.camera_id, timestamp=r.timestamp, data=r.data
-            )
-            for r in rows
+            DetectionRecord(frame_pk=r[0], camera_id=r[1], timestamp=r[2], data=d)
+            for r, d in zip(rows, data, strict=True)
         ]
 
     def delete_before(self, before: datetime) -> int:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sqlalchemy import delete, insert, select
+from sqlalchemy import Text, cast, delete, insert, select
 from sqlalchemy.orm import Session
 
 from service.storage.tables import RobotState
@@ -28,8 +29,9 @@ class RobotStateRepository:
 
     def between(self, rig_id: str, t0_s: float, t1_s: float) -> tuple[Array, Array]:
         """``(times_s (N,), T_base_ee (N, 4, 4))`` of the rig within ``[t0_s, t1_s]``, by time."""
+        # the poses come back as JSON text and are parsed in one call (one per row costs ~10x)
         rows = self.s.execute(
-            select(RobotState.timestamp, RobotState.T_base_ee)
+            select(RobotState.timestamp, cast(RobotState.T_base_ee, Text))
             .where(
                 RobotState.rig_id == rig_id,
                 RobotState.timestamp >= t0_s,
@@ -40,7 +42,8 @@ class RobotStateRepository:
         if not rows:
             return np.zeros(0), np.zeros((0, 4, 4))
         t = np.array([r[0] for r in rows], dtype=np.float64)
-        T = np.array([r[1] for r in rows], dtype=np.float64).reshape(-1, 4, 4)
+        poses = json.loads("[" + ",".join(r[1] for r in rows) + "]")
+        T = np.array(poses, dtype=np.float64).reshape(-1, 4, 4)
         return t, T
 
     def nearest(self, rig_id: str, t_s: float, max_gap_s: float) -> Array | None:

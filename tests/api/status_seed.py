@@ -2,7 +2,7 @@
 
 Versions 1 (superseded) and 2 (active), six analysed episodes on the overhead and wrist
 cameras with drift values, the fifth flagged on overhead (a bumped camera) with its alert
-firing, and the sixth recording.
+firing, and the sixth recording; a recalibration run is capturing (3 of 12 poses).
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ RIG = "arm-1"
 #: fixed_tag_drift_mm of the overhead camera per episode; the threshold is 2 mm.
 OVERHEAD_DRIFT_MM = (0.21, 0.34, 0.18, 0.29, 3.7)
 WRIST_DISCREPANCY_MM = (0.8, 1.1, 0.9, 1.2, 1.0)
+#: A recalibration run in progress: poses done of poses planned.
+RUN_POSES, RUN_DONE = 12, 3
 
 
 def seed(db: Database, settings: Settings, clock: object) -> None:
@@ -76,3 +78,7 @@ def seed(db: Database, settings: Settings, clock: object) -> None:
             record_episode_alerts(uow, rig_id=RIG, episode_id=ep, metrics=metrics, now=uow.now())
     with db.write() as uow:
         uow.episodes.start(RIG, "ep-6", t0 + 400.0)
+        run = uow.recalibrations.create(
+            RIG, reason="overhead drift", trigger="drift", poses_total=RUN_POSES
+        )
+        uow.recalibrations.advance(run.id, state="capturing", poses_done=RUN_DONE)

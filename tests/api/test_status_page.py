@@ -11,7 +11,7 @@ import pytest
 from api_helpers import EXAMPLE, TOKENS
 from fastapi.testclient import TestClient
 from live import live_server
-from status_seed import OVERHEAD_DRIFT_MM, RIG, seed
+from status_seed import OVERHEAD_DRIFT_MM, RIG, RUN_DONE, RUN_POSES, seed
 
 from service.config import load_settings
 from service.daemon import Daemon, build
@@ -101,6 +101,8 @@ def test_page_content(seeded: Daemon) -> None:
     assert html.count('class="point') >= len(OVERHEAD_DRIFT_MM)
     assert "/v1/rigs/arm-1/calibrations/2/report" in html
     assert "recording: ep-6" in html
+    assert "Recalibration running" in html and f"pose {RUN_DONE} of {RUN_POSES}" in html
+    assert f'<progress max="1" value="{RUN_DONE / RUN_POSES}">' in html
 
 
 def _chromium_or_skip() -> None:
@@ -138,6 +140,7 @@ def test_browser_shows_gate_tiles_and_drift_plot(seeded: Daemon) -> None:
             assert box is not None and box["width"] > 100
             assert plot.locator("circle.point.flagged").count() == 1
             assert page.locator("table.alerts tr.alert").count() == 1
+            assert page.locator(".recalibration.running progress").count() == 1
             page.screenshot(path=str(shot), full_page=True)
         finally:
             browser.close()

@@ -36,7 +36,7 @@ EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "example.yaml"
 DEV_TOKENS = {"read": "dev-read-token", "ingest": "dev-ingest-token", "admin": "dev-admin-token"}
 RIG = "arm-1"
 #: The story's scale: episode length (s), frames per camera per second, recalibration poses.
-EPISODE_S = 2.0
+EPISODE_S = 1.6
 RATE_HZ = 5.0
 RECAL_POSES = 20
 RECAL_HOLDOUT = 5
@@ -184,6 +184,13 @@ class Story:
         )
         self.settings = settings
         self.daemon = build(settings)
+        # the daemon's recalibrations drive the simulated rig: its robot, its cameras' frames
+        # (rendered straight into the run's frame collectors) and its clock
+        mgr = getattr(self.daemon.app.state, "recalibrations", None)
+        if mgr is not None:
+            mgr.robots[RIG] = self.sim.robot
+            mgr.collectors = self.sim.collectors
+            mgr.clock = self.sim.clock
         self.server = uvicorn.Server(
             uvicorn.Config(
                 self.daemon.app, host=self.host, port=self.port, log_level="warning", lifespan="on"
@@ -383,22 +390,23 @@ class Story:
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 
         from service.geometry import invert, rotation_angle_rad
-        from service.recalibration.manager import Recalibrations, thread_spawn
+        from service.recalibration.manager import Recalibrations
 
-        mgr = Recalibrations(
-            db=self.daemon.db,
-            settings=self.settings,
-            collectors=self.sim.collectors,
-            robots={RIG: self.sim.robot},
-            clock=self.sim.clock,
-            spawn=thread_spawn,
-        )
+        mgr: Recalibrations | None = getattr(self.daemon.app.state, "recalibrations", None)
+        if mgr is None:
+            s.recalibration = "not available in this build (the daemon has no recalibration)"
+            self.console.print(f"  [yellow]{s.recalibration}[/]")
+            return
+        # the daemon's own drift check (every 15 s) starts the run; doing its check now
+        # only saves the wait. Whichever comes first, the alert starts one run.
         started = mgr.check_drift()
-        if not started:
+        with self.daemon.db.read() as uow:
+            runs = [r for r in uow.recalibrations.list(RIG, limit=5) if r.trigger == "drift"]
+        run = started[0] if started else (runs[0] if runs else None)
+        if run is None:
             s.recalibration = "not started (no drift alert fires, or auto_on_drift is off)"
             self.console.print(f"  [yellow]{s.recalibration}[/]")
             return
-        run = started[0]
         self.console.print(
             f"  the drift alert starts run {run.id} (trigger {run.trigger}): the robot moves the "
             f"wrist camera through {run.poses_total} board poses while every camera watches"

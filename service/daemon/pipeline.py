@@ -30,7 +30,7 @@ from service.calibration.model import PARENT_BASE, PARENT_EE, CameraCalibration,
 from service.config import CameraConfig, RigConfig, Settings
 from service.daemon.analysis import EpisodeAnalyzer, tag_json
 from service.daemon.images import check_integrity, decode_gray, image_header
-from service.errors import BadInput, CalwatchError, NotFound, QueueFull
+from service.errors import BadInput, CalwatchError, NotFound, QueueFull, Unavailable
 from service.monitoring.led import LedRegion, led_intensity
 from service.storage import Database
 from service.storage.repos.frames import EpisodeRef
@@ -44,6 +44,8 @@ Gray = NDArray[np.uint8]
 #: the first this many queued frames; the rest are re-read from the spool, so that a full queue
 #: of 720p frames does not hold gigabytes.
 IN_MEMORY_FRAMES = 64
+#: Seconds a detection thread waits before retrying a frame while the database is away.
+UNAVAILABLE_RETRY_S = 1.0
 #: A robot state this close in time places the ee tag (and a wrist camera's tags) for the
 #: predicted-region search.
 FK_MATCH_S = 0.05
@@ -301,8 +303,15 @@ class Pipeline:
                 pk, image = self._items.popleft()
                 self._busy += 1
             t0 = time.perf_counter()
+            retry = False
             try:
                 episode_pk = self.process(pk, image)
+            except Unavailable:
+                # the database is away: the frame stays queued (in memory and in its row) and
+                # is tried again once it answers, not left until the next restart
+                log.warning("frame %d: the database does not answer; retrying", pk)
+                retry = True
+                episode_pk = None
             except Exception:
                 log.exception("frame %d: detection failed", pk)
                 episode_pk = None
@@ -310,7 +319,13 @@ class Pipeline:
                 dt = time.perf_counter() - t0
                 with self._cv:
                     self._busy -= 1
-                    self._rate_s = 0.9 * self._rate_s + 0.1 * dt
+                    if not retry:
+                        self._rate_s = 0.9 * self._rate_s + 0.1 * dt
+            if retry:
+                with self._cv:
+                    self._items.appendleft((pk, image))
+                    self._cv.wait(UNAVAILABLE_RETRY_S)  # stop() notifies: no wait at shutdown
+                continue
             self._release()
             if episode_pk is not None:
                 self.analyzer.notify(episode_pk)

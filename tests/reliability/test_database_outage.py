@@ -11,6 +11,7 @@ everything acknowledged before, during and after is in the database.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import httpx
@@ -18,6 +19,19 @@ import pytest
 import rel_helpers as rh
 from private_pg import PrivatePostgres, unavailable_reason
 from sqlalchemy import create_engine, text
+
+BURST = 16
+
+
+def _queued(url: str) -> int:
+    eng = create_engine(url)
+    try:
+        with eng.connect() as c:
+            return int(
+                c.execute(text("SELECT count(*) FROM frames WHERE status = 'queued'")).scalar_one()
+            )
+    finally:
+        eng.dispose()
 
 
 @pytest.fixture
@@ -56,7 +70,10 @@ def test_postgresql_stopped_and_started_gives_503_then_recovers(
 ) -> None:
     png = rh.rendered_pngs(n=1)["fixed"][0]
     cfg = rh.write_config(
-        tmp_path / "calwatch.yaml", rh.fleet_config(private_pg.url, tmp_path / "spool")
+        tmp_path / "calwatch.yaml",
+        rh.fleet_config(
+            private_pg.url, tmp_path / "spool", sample_hz=1000.0, ingest={"workers": 1}
+        ),
     )
     server = rh.Server(cfg, tmp_path / "serve.log")
     try:
@@ -69,7 +86,19 @@ def test_postgresql_stopped_and_started_gives_503_then_recovers(
         assert r.status_code == 201, r.text
         assert _episode(server, "before", rh.T0).status_code == 201
         assert _frame(server, "f-before", rh.T0 + 0.1, png).status_code == 202
-
+        # a burst the single detection thread cannot keep up with: frames are still queued
+        # (in the daemon's memory and the database) when the server goes away
+        with ThreadPoolExecutor(4) as pool:
+            codes = list(
+                pool.map(
+                    lambda k: _frame(server, f"burst-{k}", rh.T0 + 0.2 + 0.2 * k, png).text,
+                    range(BURST),
+                )
+            )
+        assert codes == [f'{{"frame_id":"burst-{k}","status":"queued"}}' for k in range(BURST)], (
+            codes
+        )
+        queued_at_stop = _queued(private_pg.url)
         private_pg.stop("fast")
         during = {
             "status": server.request("GET", "/v1/status", "read"),
@@ -110,6 +139,8 @@ def test_postgresql_stopped_and_started_gives_503_then_recovers(
         assert _episode(server, "after", rh.T0 + 20).status_code == 201
         assert _frame(server, "f-after", rh.T0 + 20.5, png).status_code == 202
         assert _frame(server, "f-during", rh.T0 + 10.5, png).status_code == 202  # resent
+        # frames acknowledged before the outage are detected without a restart
+        rh.wait_for(lambda: _queued(private_pg.url) == 0, 60.0, "the queued frames to be detected")
     finally:
         server.stop()
     eng = create_engine(private_pg.url)
@@ -120,7 +151,9 @@ def test_postgresql_stopped_and_started_gives_503_then_recovers(
     finally:
         eng.dispose()
     assert eps == ["after", "before"]
-    assert fids == ["f-after", "f-before", "f-during"]
+    want = {"f-after", "f-before", "f-during"} | {f"burst-{k}" for k in range(BURST)}
+    assert set(fids) == want, (want - set(fids), set(fids) - want)
+    assert queued_at_stop > 0  # the outage did catch frames waiting for detection
     assert not [
         line for line in server.tail(200_000).splitlines() if "500 Internal Server Error" in line
     ]

@@ -49,6 +49,7 @@ UNAVAILABLE_RETRY_S = 1.0
 #: A robot state this close in time places the ee tag (and a wrist camera's tags) for the
 #: predicted-region search.
 FK_MATCH_S = 0.05
+REQUEUE_RETRY_S = 5.0
 
 
 class FrameCollectors(Protocol):
@@ -85,6 +86,11 @@ class _Sampler:
     def __init__(self, last: dict[tuple[str, str], float]) -> None:
         self._last = dict(last)
         self._lock = threading.Lock()
+
+    def merge(self, last: dict[tuple[str, str], float]) -> None:
+        with self._lock:
+            for k, t in last.items():
+                self._last[k] = max(t, self._last.get(k, t))
 
     def wants(self, key: tuple[str, str], t_s: float, hz: float) -> bool:
         with self._lock:
@@ -130,16 +136,37 @@ class Pipeline:
         self._stopping = False
         self._threads: list[threading.Thread] = []
         self._rate_s = 0.05  # running mean of seconds per frame, for Retry-After
-        with db.read() as uow:
-            self._sampler = _Sampler(uow.frames.last_kept())
+        self._sampler = _Sampler({})  # filled from the database at start
 
     # -- lifecycle ----------------------------------------------------------------------------
 
     def start(self) -> None:
-        """Re-queue spooled frames, sweep orphan files, start the detection threads."""
-        with self.db.read() as uow:
-            queued = uow.frames.queued()
-            paths = uow.frames.spool_paths()
+        """Re-queue spooled frames, sweep orphan files, start the detection threads.
+
+        A database that cannot be read yet (not migrated, not answering) does not stop the
+        start: the re-queue is retried every ``REQUEUE_RETRY_S`` until it succeeds.
+        """
+        self._stopping = False
+        if not self._requeue():
+            threading.Thread(
+                target=self._requeue_later, name="calwatch-requeue", daemon=True
+            ).start()
+        for i in range(self.n_workers):
+            t = threading.Thread(target=self._work, name=f"calwatch-detect-{i}", daemon=True)
+            t.start()
+            self._threads.append(t)
+        self.analyzer.start()
+
+    def _requeue(self) -> bool:
+        try:
+            with self.db.read() as uow:
+                queued = uow.frames.queued()
+                paths = uow.frames.spool_paths()
+                last = uow.frames.last_kept()
+        except Exception as e:
+            log.warning("spooled frames not re-queued yet (%s); retrying", type(e).__name__)
+            return False
+        self._sampler.merge(last)
         removed = self.spool.sweep(paths)
         if removed:
             log.info("spool: removed %d files no frame row references", removed)
@@ -147,14 +174,17 @@ class Pipeline:
             for pk in queued:
                 self._items.append((pk, None))
             self._pending += len(queued)
+            self._cv.notify_all()
         if queued:
             log.info("re-queued %d spooled frames acknowledged before the restart", len(queued))
-        self._stopping = False
-        for i in range(self.n_workers):
-            t = threading.Thread(target=self._work, name=f"calwatch-detect-{i}", daemon=True)
-            t.start()
-            self._threads.append(t)
-        self.analyzer.start()
+        return True
+
+    def _requeue_later(self) -> None:
+        while not self._stopping:
+            with self._cv:
+                self._cv.wait(REQUEUE_RETRY_S)
+            if self._stopping or self._requeue():
+                return
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """Stop taking frames off the queue; frames still queued stay spooled for next start."""

@@ -5,12 +5,12 @@ dict per measured figure: ``{"benchmark", "metric", "value", "unit", "note"?}``.
 
 Every benchmark runs in its own process (its memory and threads die with it) under a time
 budget (``BUDGETS``): a benchmark past its budget is killed and the table says so, so
-``make bench`` ends in under 15 minutes on a 2-core machine. By default each runs in the mode
+``make bench`` ends in under 15 minutes on a 2-core machine (``TOTAL_BUDGET_S`` caps the sum). By default each runs in the mode
 its budget entry names (``quick`` where the full run would not fit); ``--quick`` runs every one
 quick, ``--full`` every one full with no time limit.
 
 Timing comparisons: within one benchmark, timing rows (unit ``ms``, ``s``, ``us``) whose metric
-names share a suffix after a variant prefix (``calwatch_whole_time_per_frame`` /
+names share a suffix of at least two words after a variant prefix (``calwatch_whole_time_per_frame`` /
 ``pupil_d2_time_per_frame``) were measured in the same run on the same input; the table prints
 each against the group's first row as a ratio (``x``). Rows may also name their reference
 explicitly with ``"ratio_to": "<metric>"``.
@@ -37,18 +37,24 @@ from typing import Any
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 
-#: name -> (time budget in seconds, run quick by default). Sum of budgets: under 15 minutes.
+#: name -> (time budget in seconds, run quick by default). Measured on the busy 2-core machine
+#: (load average 11-14): render full 103 s, detection full 75 s, drift full 273 s, handeye
+#: quick 104 s, recalibration quick 123 s, ingest quick > 60 s. A run also stops starting
+#: benchmarks, and shortens the last one's budget, at ``TOTAL_BUDGET_S``.
 BUDGETS: dict[str, tuple[float, bool]] = {
-    "render": (90.0, False),
-    "detection": (150.0, False),
-    "drift": (120.0, True),
-    "handeye": (150.0, True),
-    "robot": (60.0, False),
-    "recalibration": (240.0, False),
     "alerts": (60.0, False),
-    "fleet": (120.0, False),
-    "memory": (60.0, False),
+    "detection": (120.0, False),
+    "drift": (90.0, True),
+    "fleet": (150.0, False),
+    "handeye": (150.0, True),
+    "ingest": (150.0, True),
+    "memory": (90.0, False),
+    "recalibration": (200.0, True),
+    "render": (90.0, True),
+    "robot": (60.0, False),
 }
+#: the whole run's limit (issue 9: under 15 minutes), kept a minute clear of it
+TOTAL_BUDGET_S = 840.0
 DEFAULT_BUDGET = (60.0, True)
 TIME_UNITS = {"ms": 1e-3, "s": 1.0, "us": 1e-6}
 
@@ -151,7 +157,7 @@ def _suffix_groups(rows: list[dict]) -> list[tuple[dict, dict]]:
             for i in range(1, len(parts)):
                 suffix = "_" + "_".join(parts[i:])
                 members = [x for x in timing if x["metric"].endswith(suffix)]
-                if len(members) >= 2 and len(suffix) > 4:
+                if len(members) >= 2 and len(parts) - i >= 2:
                     ref = members[0]
                     for m in members[1:]:
                         if m["metric"] not in seen:
@@ -230,7 +236,20 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         budget_s, quick_default = BUDGETS.get(name, DEFAULT_BUDGET)
         quick = args.quick or (quick_default and not args.full)
-        limit = None if args.full else budget_s
+        left_s = TOTAL_BUDGET_S - (time.perf_counter() - t_all)
+        limit = None if args.full else min(budget_s, left_s)
+        if limit is not None and limit < 10.0:
+            runs.append(
+                {
+                    "name": name,
+                    "mode": "quick" if quick else "full",
+                    "budget_s": budget_s,
+                    "seconds": 0.0,
+                    "status": f"not run: the whole run's {TOTAL_BUDGET_S:.0f} s were used",
+                    "figures": 0,
+                }
+            )
+            continue
         print(f"== {name} ({'quick' if quick else 'full'}) ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
         got, status = _run_isolated(name, quick, limit)

@@ -50,15 +50,15 @@ def test_the_true_rig_passes(sqlite_db: Database) -> None:
 
 
 def test_a_3_mm_camera_error_fails_naming_the_camera(sqlite_db: Database) -> None:
-    bump = bump_camera("overhead", 0.0, [0.003, 0.0, 0.0], [0.0, 0.0, 0.0])
-    sim = make_sim_rig(_rig(("wrist", "overhead")), n_poses=12, pose_seed=3, perturbations=(bump,))
+    # the side camera moved 3 mm sideways; its calibration did not
+    bump = bump_camera("side", 0.0, [0.003, 0.0, 0.0], [0.0, 0.0, 0.0])
+    sim = make_sim_rig(_rig(("wrist", "side")), n_poses=12, pose_seed=3, perturbations=(bump,))
     out = _validate(sqlite_db, sim)
     run = out["run"]
     assert run.state == "failed" and run.error["code"] == "validation_failed"
     failed = {(c["name"], c["camera_id"]) for c in out["report"]["checks"] if not c["passed"]}
-    assert ("robot_projection_mean", "overhead") in failed
-    assert "overhead" in run.error["message"]
-    assert ("robot_projection_mean", "wrist") not in failed
+    assert failed == {("robot_projection_mean", "side")}
+    assert "robot_projection_mean of side" in run.error["message"]
 
 
 def test_a_15_ms_clock_offset_fails_naming_the_camera(sqlite_db: Database) -> None:

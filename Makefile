@@ -32,5 +32,9 @@ serve: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m bench $(ARGS)
 
+# Also part of `make test`; this runs only the fault and load tests (real calwatch serve processes).
+reliability: $(STAMP)
+	$(BIN)/python -m pytest -q tests/reliability $(ARGS)
+
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

@@ -23,6 +23,8 @@ from service.sim.render import render_frame
 from service.sim.scene import Scene
 
 Array = NDArray[np.float64]
+#: Seconds of FK sent ahead in one request.
+STATE_BLOCK_S = 1.0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -103,7 +105,12 @@ class SimCaptureWorker:
         """Start ``episode_id`` at sim time ``t0_s``, stream ``duration_s`` of it, end it."""
         start = self.client.start_episode(self.rig_id, episode_id, self.time_base_s + t0_s)
         n_frames = max(int(np.floor(duration_s * self.rate_hz)) + 1, 1)
-        queued = sampled = 0
+        margin = 0.25
+        # FK goes out ahead of the frames it belongs to, in blocks of STATE_BLOCK_S, as a robot
+        # streams it: the daemon then places the ee tag (and a wrist camera's tags) from FK.
+        state_times = np.arange(t0_s - margin, t0_s + duration_s + margin, 1.0 / self.state_hz)
+        sent_until = 0
+        queued = sampled = accepted = 0
         wall0 = self._monotonic()
         for k in range(n_frames):
             t = t0_s + k / self.rate_hz
@@ -111,6 +118,10 @@ class SimCaptureWorker:
                 ahead = (t - t0_s) - (self._monotonic() - wall0)
                 if ahead > 0:
                     self._sleep(ahead)
+            if sent_until < state_times.size and state_times[sent_until] <= t + margin:
+                upto = int(np.searchsorted(state_times, t + STATE_BLOCK_S, side="right"))
+                accepted += self._send_states(episode_id, state_times[sent_until:upto])
+                sent_until = upto
             for cam in self.cameras:
                 stamp, data = self.frame(cam, t)
                 ack = self.client.post_frame(
@@ -123,13 +134,7 @@ class SimCaptureWorker:
                 )
                 queued += ack.status == "queued"
                 sampled += ack.status == "sampled_out"
-        margin = 0.25
-        times = np.arange(t0_s - margin, t0_s + duration_s + margin, 1.0 / self.state_hz)
-        states = [
-            _State(timestamp_s=self.time_base_s + float(t), T_base_ee=self.pose_at(float(t)))
-            for t in times
-        ]
-        accepted = self.client.post_robot_states(self.rig_id, states, episode_id=episode_id)
+        accepted += self._send_states(episode_id, state_times[sent_until:])
         self.client.end_episode(self.rig_id, episode_id, self.time_base_s + t0_s + duration_s)
         return CaptureReport(
             episode_id=episode_id,
@@ -139,3 +144,12 @@ class SimCaptureWorker:
             states_accepted=accepted,
             calibration_version=start.calibration_version,
         )
+
+    def _send_states(self, episode_id: str, times_s: Array) -> int:
+        if times_s.size == 0:
+            return 0
+        states = [
+            _State(timestamp_s=self.time_base_s + float(t), T_base_ee=self.pose_at(float(t)))
+            for t in times_s
+        ]
+        return self.client.post_robot_states(self.rig_id, states, episode_id=episode_id)

@@ -69,3 +69,11 @@ def test_bumped_rig_recalibrates_to_the_new_truth(sqlite_db: Database) -> None:
         assert dt_mm < 0.5, cam.camera_id
         assert dr_deg < 0.05, cam.camera_id
     assert done.detail["robot_time_s"] < 900
+    # the next episode pins the new version
+    with db.write() as uow:
+        ep = uow.episodes.start(sim.rig.id, "ep-after-recal", sim.clock.now()).episode
+    assert ep.calibration_version == active.id
+    # the drift alerts of the rig resolved with the activation; the run said so
+    with db.read() as uow:
+        kinds = {a.kind.value for a in uow.alerts.firing(sim.rig.id)}
+    assert kinds == set()

@@ -101,8 +101,9 @@ def demo(
             raise SystemExit(1)
         return
     console.print(
-        f"\n[bold]Status page:[/] {story.url}/   (open to anyone here: status_page.public "
-        f"is on for the demo)\n  API docs: {story.url}/docs   metrics: {story.url}/metrics\n"
+        f"\n[bold]Status page:[/] {story.url}/?token={DEV_TOKENS['read']}\n  (the page is open "
+        "to anyone for the demo, status_page.public; the token, kept as a cookie, opens the "
+        f"report pages it links)\n  API docs: {story.url}/docs   metrics: {story.url}/metrics\n"
         f"  tokens: read {DEV_TOKENS['read']}, ingest {DEV_TOKENS['ingest']}, "
         f"admin {DEV_TOKENS['admin']}\n  Ctrl-C stops the daemon."
     )

@@ -1,8 +1,8 @@
 """A rig with history, written through the repositories: what the status page tests look at.
 
-Versions 1 (superseded) and 2 (active), six analysed episodes on the overhead and wrist
-cameras with drift values, the fifth flagged on overhead (a bumped camera) with its alert
-firing, and the sixth recording; a recalibration run is capturing (3 of 12 poses).
+Versions 1 (superseded; episodes 1-3) and 2 (active; 4-5): five analysed episodes on the
+overhead and wrist cameras with drift values, the fifth flagged on overhead (a bumped camera)
+with its alert firing, and a sixth recording; a recalibration run is capturing (3 of 12 poses).
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ RIG = "arm-1"
 #: fixed_tag_drift_mm of the overhead camera per episode; the threshold is 2 mm.
 OVERHEAD_DRIFT_MM = (0.21, 0.34, 0.18, 0.29, 3.7)
 WRIST_DISCREPANCY_MM = (0.8, 1.1, 0.9, 1.2, 1.0)
+#: Episodes from this index on are pinned to version 2 (the first ones to version 1).
+VERSION_2_FROM = 3
 #: A recalibration run in progress: poses done of poses planned.
 RUN_POSES, RUN_DONE = 12, 3
 
@@ -24,8 +26,9 @@ def seed(db: Database, settings: Settings, clock: object) -> None:
     rig = settings.rig(RIG)
     assert rig is not None
     thr = rig.thresholds
-    with db.write() as uow:
-        for note in ("first", "second"):
+
+    def new_version(note: str) -> None:
+        with db.write() as uow:
             v = uow.calibrations.create(
                 RIG,
                 cameras=nominal_cameras(rig),
@@ -34,8 +37,12 @@ def seed(db: Database, settings: Settings, clock: object) -> None:
                 note=f"status page test: {note}",
             )
             uow.calibrations.activate(RIG, v.id)
+
+    new_version("first")
     t0 = db.clock()
     for i, (d_mm, w_mm) in enumerate(zip(OVERHEAD_DRIFT_MM, WRIST_DISCREPANCY_MM, strict=True)):
+        if i == VERSION_2_FROM:
+            new_version("second")
         ep = f"ep-{i + 1}"
         start = t0 + 60.0 * i
         metrics = [

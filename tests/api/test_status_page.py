@@ -100,6 +100,8 @@ def test_page_content(seeded: Daemon) -> None:
     assert 'class="threshold" data-threshold="2"' in html
     assert html.count('class="point') >= len(OVERHEAD_DRIFT_MM)
     assert "/v1/rigs/arm-1/calibrations/2/report" in html
+    # each plot marks where version 2 begins
+    assert html.count('class="version-change" data-version="2"') == 2
     assert "recording: ep-6" in html
     assert "Recalibration running" in html and f"pose {RUN_DONE} of {RUN_POSES}" in html
     assert f'<progress max="1" value="{RUN_DONE / RUN_POSES}">' in html

@@ -2,7 +2,7 @@
 
 The x axis is the episode order (oldest left), so that a rig idle for a week does not squash
 the plot; each point's tooltip names its episode, value and version. The threshold is a dashed
-line (and its negative for a signed metric such as a clock offset); flagged points are red.
+line (and its negative for a signed metric such as a clock offset); flagged points are red; a dotted vertical line marks where a new calibration version begins.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ class DriftSample:
     value: float
     flagged: bool
     label: str  # the tooltip: episode, value, version
+    version: int | None = None  # the calibration version the episode was pinned to
 
 
 def _fmt(v: float) -> str:
@@ -72,6 +73,16 @@ def drift_plot(
                 f'x2="{pad_l + plot_w}" y2="{yy:.1f}"/>'
                 f'<text class="threshold-label" x="{pad_l + plot_w - 2}" y="{yy - 3:.1f}" '
                 f'text-anchor="end">{_fmt(t)}</text>'
+            )
+    for i in range(1, n):
+        # a new calibration version starts here: a vertical marker named after it
+        v = samples[i].version
+        if v is not None and v != samples[i - 1].version:
+            xx = (x_px(i - 1) + x_px(i)) / 2
+            parts.append(
+                f'<line class="version-change" data-version="{v}" x1="{xx:.1f}" y1="{pad_t}" '
+                f'x2="{xx:.1f}" y2="{pad_t + plot_h}"/>'
+                f'<text class="axis" x="{xx + 2:.1f}" y="{pad_t + 9}">v{v}</text>'
             )
     pts = [(x_px(i), y_px(s.value), s) for i, s in enumerate(samples) if math.isfinite(s.value)]
     if len(pts) > 1:

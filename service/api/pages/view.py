@@ -67,6 +67,7 @@ def _plots(uow: UnitOfWork, rig_id: str, camera_id: str) -> list[dict[str, Any]]
                 value=float(p.value),
                 flagged=p.flagged,
                 label=f"{p.episode_id or '-'}: {p.value:.3g} {p.unit} (version {p.calibration_version})",
+                version=p.calibration_version,
             )
             for p in ps
             if p.value is not None

@@ -59,21 +59,21 @@ def test_bumped_rig_recalibrates_to_the_new_truth(sqlite_db: Database) -> None:
         d = invert(T_true) @ cam.T_parent_camera
         dt_mm = float(np.linalg.norm(d[:3, 3])) * 1000
         dr_deg = float(np.degrees(rotation_angle_rad(np.eye(3), d[:3, :3])))
-        print(
-            cam.camera_id,
-            dt_mm,
-            dr_deg,
-            done.validation["solve"]["method"],
-            done.validation["solve"]["rms_px"],
-        )
         assert dt_mm < 0.5, cam.camera_id
         assert dr_deg < 0.05, cam.camera_id
     assert done.detail["robot_time_s"] < 900
+    # the side camera cannot read the board 1.1 m away at a grazing angle: the ee tag solves it
+    assert done.validation["solve"]["method"] == {
+        "wrist": "board",
+        "overhead": "board+ee_tag",
+        "side": "ee_tag",
+    }
     # the next episode pins the new version
     with db.write() as uow:
         ep = uow.episodes.start(sim.rig.id, "ep-after-recal", sim.clock.now()).episode
     assert ep.calibration_version == active.id
-    # the drift alerts of the rig resolved with the activation; the run said so
+    # nothing fires: the success notice is born resolved
     with db.read() as uow:
-        kinds = {a.kind.value for a in uow.alerts.firing(sim.rig.id)}
-    assert kinds == set()
+        alerts = uow.alerts.list_by(rig_id=sim.rig.id)
+        firing = uow.alerts.firing(sim.rig.id)
+    assert [a.alert.kind.value for a in alerts] == ["recalibration_succeeded"] and firing == []

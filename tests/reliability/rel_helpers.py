@@ -8,6 +8,7 @@ Tokens are config/example.yaml's development tokens.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import signal
@@ -121,8 +122,10 @@ def calibration_body() -> dict[str, Any]:
     return {"cameras": cams}
 
 
+@functools.cache
 def rendered_pngs(n: int = 4, seed: int = 0) -> dict[str, list[bytes]]:
-    """``n`` PNG frames per scene camera (``fixed``, ``wrist``), along the ee motion."""
+    """``n`` PNG frames per scene camera (``fixed``, ``wrist``), along the ee motion (cached:
+    do not mutate the lists)."""
     sc = ingest_rig.scene()
     out: dict[str, list[bytes]] = {"fixed": [], "wrist": []}
     for k in range(n):

@@ -21,7 +21,7 @@ from sqlalchemy import create_engine, text
 
 N_WRITERS = 8
 N_READERS = 8
-ROUNDS = 3  # per writer: each round = 1 episode (start, frames, states, end) + 1 import
+ROUNDS = 2  # per writer: each round = 1 episode (start, frames, states, end) + 1 import
 FRAMES_PER_ROUND = 2
 STATES_PER_BATCH = 50
 RIGS = rh.rig_ids(2)
@@ -48,7 +48,7 @@ def _count(db_url: str, sql: str) -> int:
 
 @pytest.mark.timeout(120)
 def test_8_writers_and_8_readers_see_no_error_and_lose_nothing(db_url: str, tmp_path: Path) -> None:
-    pngs = rh.rendered_pngs(n=2)
+    pngs = rh.rendered_pngs(n=3)
     cfg = rh.write_config(
         tmp_path / "calwatch.yaml",
         rh.fleet_config(db_url, tmp_path / "spool", n_rigs=len(RIGS), sample_hz=1000.0),

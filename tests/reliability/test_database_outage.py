@@ -68,7 +68,7 @@ def _frame(server: rh.Server, fid: str, t: float, png: bytes) -> httpx.Response:
 def test_postgresql_stopped_and_started_gives_503_then_recovers(
     private_pg: PrivatePostgres, tmp_path: Path
 ) -> None:
-    png = rh.rendered_pngs(n=1)["fixed"][0]
+    png = rh.rendered_pngs(n=3)["fixed"][0]
     cfg = rh.write_config(
         tmp_path / "calwatch.yaml",
         rh.fleet_config(

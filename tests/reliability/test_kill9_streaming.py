@@ -26,7 +26,7 @@ import pytest
 import rel_helpers as rh
 from sqlalchemy import create_engine, text
 
-FRAMES_PER_EPISODE = 6
+FRAMES_PER_EPISODE = 6  # 3 per camera: fewer is insufficient_data
 N_CLIENTS = 3
 ANALYSED = ("ok", "flagged", "insufficient_data")
 

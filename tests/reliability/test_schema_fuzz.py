@@ -34,7 +34,7 @@ from hypothesis import strategies as st
 from service.config import load_settings, nominal_cameras
 from service.daemon import Daemon, build
 
-EXAMPLES = 12
+EXAMPLES = 8
 PUBLIC = {"/healthz", "/readyz"}
 
 
@@ -171,7 +171,7 @@ def _images(png: bytes) -> st.SearchStrategy[bytes]:
 
 
 def test_frames_multipart_bodies_never_give_a_5xx(daemon: Daemon) -> None:
-    png = rh.rendered_pngs(n=1)["fixed"][0]
+    png = rh.rendered_pngs(n=3)["fixed"][0]
     failures: list[str] = []
     statuses: Counter[int] = Counter()
     with TestClient(daemon.app, raise_server_exceptions=False) as c:

@@ -41,6 +41,7 @@ from service.monitoring.wrist import align_clock
 from service.recalibration.runner import (
     NoCalibration,
     RunEnv,
+    RunTooLong,
     error_json,
     fail_run,
     send_stop,
@@ -166,7 +167,14 @@ class _Validation:
         where = positions([p.T() for p in cfg.poses])
         total = len(where) + 1
         views: list[PoseViews] = []
+        deadline_s = self.t0_s + cfg.max_duration_s
         for i, T in enumerate(where):
+            if env.clock.now() > deadline_s:
+                raise RunTooLong(
+                    f"the validation run exceeded recalibration.max_duration_s = "
+                    f"{cfg.max_duration_s:g} s at position {i + 1}",
+                    details={"max_duration_s": cfg.max_duration_s},
+                )
             self._progress("moving", i, total)
             state = env.robot.move(T)
             self._progress("capturing", i, total)

@@ -15,7 +15,7 @@ the rig's cameras see and pushes it over HTTP, exactly as a real one would; then
 
 Scaled down to finish in minutes on a laptop: the wrist camera renders at 640x480 (the fixed
 cameras keep their size: their tags are 1.2 m away), episodes last a few seconds, and the
-recalibration uses ``RECAL_POSES`` board poses. With ``--no-serve`` it prints a summary and
+recalibration uses ``RECAL_POSES`` board poses, one settled frame each. With ``--no-serve`` it prints a summary and
 exits 0 when the story held (the bump flagged, the recalibration recovered it); 1 otherwise.
 """
 
@@ -40,6 +40,7 @@ EPISODE_S = 1.6
 RATE_HZ = 5.0
 RECAL_POSES = 20
 RECAL_HOLDOUT = 5
+RECAL_FRAMES_PER_POSE = 1
 #: The bump of the overhead camera: translation (m) and rotation vector (rad).
 BUMP_T_M = (0.004, -0.003, 0.0)
 BUMP_R_RAD = (0.00524, 0.0, 0.0)  # 0.3 degrees
@@ -154,7 +155,9 @@ class Story:
             else c
             for c in rig.cameras
         ]
-        rig = rig.model_copy(update={"cameras": cams})
+        # one settled frame per pose (sites keep 3): 0.1 mm / 0.02 deg here, a third faster
+        recal = rig.recalibration.model_copy(update={"frames_per_pose": RECAL_FRAMES_PER_POSE})
+        rig = rig.model_copy(update={"cameras": cams, "recalibration": recal})
         sizes = {"wrist": WRIST_SIZE}
         # the rig as the recalibration will find it: overhead bumped (in the run's own clock)
         bump = bump_camera("overhead", 0.0, BUMP_T_M, BUMP_R_RAD)

@@ -1,4 +1,4 @@
-"""calwatch config check, token new, db upgrade/current/downgrade, demo --no-serve."""
+"""calwatch config check, token new, db upgrade/current/downgrade, demo --no-serve (the story)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import yaml
 from typer.testing import CliRunner
 
 from service.cli import _register, app
-from service.config import TokenConfig, load_settings
+from service.config import TokenConfig
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "example.yaml"
 
@@ -77,24 +77,29 @@ def test_db_upgrade_on_an_unreachable_database_exits_2(cli: CliRunner, tmp_path:
     assert "cannot use the database 127.0.0.1:1/none" in r.output
 
 
-def test_demo_no_serve_leaves_an_active_sample_calibration(cli: CliRunner, tmp_path: Path) -> None:
+@pytest.mark.slow
+def test_demo_no_serve_tells_the_whole_story(cli: CliRunner, tmp_path: Path) -> None:
+    """Issue 8's acceptance: the bump is caught, alerted and recovered (about 100 s here)."""
     r = cli.invoke(app, ["demo", "--no-serve", "--dir", str(tmp_path / "demo")])
     assert r.exit_code == 0, r.output
-    assert "rig arm-1: calibration version 1 active" in r.output
+    out = " ".join(r.output.split())  # rich wraps long lines
+    assert "bump caught (episode flagged): yes" in out
+    assert "alert: fixed_tag_drift on overhead" in out
+    assert "recalibration: run 1 succeeded: version 2 active" in out
+    assert "clean episode on the new version: yes" in out and "gate open again: yes" in out
+    m = re.search(r"recovered overhead mounting vs truth: ([0-9.]+) mm, ([0-9.]+) deg", out)
+    assert m is not None, out
+    assert float(m.group(1)) < 0.5 and float(m.group(2)) < 0.05  # the bump: 5 mm, 0.3 deg
     from service.storage import Database
 
     db = Database(f"sqlite:///{tmp_path / 'demo' / 'calwatch.db'}", clock=lambda: 0.0)
     try:
         with db.read() as uow:
             v = uow.calibrations.active("arm-1")
-            assert v is not None and {c.camera_id for c in v.cameras} == {
-                "wrist",
-                "overhead",
-                "side",
-            }
-            rig = load_settings(EXAMPLE, {}).rigs[0]
-            assert v.camera("wrist").parent == "ee"
-            T = rig.cameras[0].nominal.T_parent_camera.T()
-            assert (v.camera("wrist").T_parent_camera == T).all()
+            assert v is not None and v.source == "recalibration"
+            assert {c.camera_id for c in v.cameras} == {"wrist", "overhead", "side"}
+            assert [e.status for e in uow.episodes.recent("arm-1")][::-1] == [
+                "ok", "ok", "flagged", "ok", "ok",
+            ]  # fmt: skip
     finally:
         db.dispose()

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from service.alerts.episode_alerts import record_episode_alerts
+from service.alerts.episode_alerts import record_camera_health, record_episode_alerts
 from service.calibration.model import PARENT_EE, TagReference
 from service.config import RigConfig, Settings
 from service.monitoring import (
@@ -45,6 +45,7 @@ log = logging.getLogger("calwatch.analysis")
 #: Robot states this far outside an episode's span still enter its analysis (interpolation).
 STATE_MARGIN_S = 1.0
 RETENTION_EVERY_S = 3600.0
+STALENESS_EVERY_S = 2.0
 
 
 def tag_json(d: TagDetection) -> dict[str, Any]:
@@ -133,6 +134,7 @@ class EpisodeAnalyzer:
         self._lock = threading.Lock()  # one analysis at a time
         self._thread: threading.Thread | None = None
         self._last_retention = float("-inf")
+        self._last_staleness = float("-inf")
         self._purge: list[str] = []  # spool files whose rows no longer reference them
         self._purge_lock = threading.Lock()
 
@@ -161,6 +163,9 @@ class EpisodeAnalyzer:
             try:
                 self.run_pending()
                 now = self.clock()
+                if now - self._last_staleness >= STALENESS_EVERY_S:
+                    self._last_staleness = now
+                    self.check_staleness()
                 if now - self._last_retention >= RETENTION_EVERY_S:
                     self._last_retention = now
                     self.apply_retention()
@@ -312,6 +317,37 @@ class EpisodeAnalyzer:
             len(metrics),
         )
         return status
+
+    def check_staleness(self) -> list[str]:
+        """Fire (or resolve) ``camera_stale`` per camera: stale when an episode of its rig
+        records and it sent no frame for ``monitoring.stale_after_s`` (the service clock).
+        Returns the cameras found stale, as ``rig/camera``."""
+        now = datetime.fromtimestamp(self.clock(), UTC)
+        stale_now: list[str] = []
+        with self.db.write() as uow:
+            for rig in self.settings.rigs:
+                recording = uow.frames.recording(rig.id)
+                since = min((e.created_at for e in recording), default=None)
+                last = uow.frames.last_frames(rig.id)
+                limit = rig.monitoring.stale_after_s
+                for cam in rig.cameras:
+                    seen = last.get(cam.id)
+                    stale = False
+                    if since is not None:
+                        ref = max(seen[1], since) if seen else since
+                        stale = (now - ref).total_seconds() > limit
+                    if stale:
+                        stale_now.append(f"{rig.id}/{cam.id}")
+                    record_camera_health(
+                        uow,
+                        rig_id=rig.id,
+                        camera_id=cam.id,
+                        stale=stale,
+                        last_frame_at=seen[1] if seen else None,
+                        stale_after_s=limit,
+                        now=now,
+                    )
+        return stale_now
 
     def apply_retention(self) -> dict[str, int]:
         """Delete robot states and detections past ``ingest.retention_days`` and kept images

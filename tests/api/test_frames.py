@@ -321,3 +321,15 @@ def test_drift_series_and_status_health(daemon: Daemon, http: TestClient, clock:
     clock.advance(3.0)
     rig = http.get("/v1/status", headers=R.auth("read")).json()["rigs"][0]
     assert {c["health"] for c in rig["cameras"]} == {"stale"} and rig["health"] == "stale"
+    # the analyzer's periodic check fires camera_stale for both, and resolves it on a frame
+    assert daemon.pipeline is not None
+    assert sorted(daemon.pipeline.analyzer.check_staleness()) == ["bench/fixed", "bench/wrist"]
+    rig = http.get("/v1/status", headers=R.auth("read")).json()["rigs"][0]
+    assert sorted((a["camera_id"], a["kind"]) for a in rig["alerts"]) == [
+        ("fixed", "camera_stale"),
+        ("wrist", "camera_stale"),
+    ]
+    post(http, {"camera_id": "fixed", "timestamp": T0 + 56}, R.fixed_png())
+    assert daemon.pipeline.analyzer.check_staleness() == ["bench/wrist"]
+    rig = http.get("/v1/status", headers=R.auth("read")).json()["rigs"][0]
+    assert [a["camera_id"] for a in rig["alerts"]] == ["wrist"]

@@ -6,7 +6,7 @@
   taken for analysis (``sample_hz`` high); once with the detection pool idle (no lifespan, the
   queue only fills) and once with it running on the same cores. Target: 200 frames/s.
 - ``analysis_latency``: one ended episode of the tabletop rig (3 cameras at 5 Hz, robot states
-  at 100 Hz; 60 s in full mode, 20 s quick) rendered, ingested and detected, then the
+  at 100 Hz; 60 s in full mode, 6 s quick) rendered, ingested and detected, then the
   analysis alone timed: load detections and states, run the monitors, write metrics,
   references, verdict and alerts in one transaction. Target: under 1 s for 60 s.
 """
@@ -232,9 +232,9 @@ def _analysis(duration_s: float) -> list[dict[str, Any]]:
 
 
 def run(quick: bool = False) -> list[dict[str, Any]]:
-    pngs = _pngs(4 if quick else 8)
-    rows = _spool(pngs, 40 if quick else 200)
-    per_client = 25 if quick else 100
+    pngs = _pngs(2 if quick else 8)
+    rows = _spool(pngs, 20 if quick else 200)
+    per_client = 10 if quick else 100
     idle = _http_rate(pngs, per_client, detect=False)
     rows.append(
         _row(
@@ -254,7 +254,7 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
             f"same, detection pool on the same cores ({busy['processed']} detected meanwhile)",
         )
     )
-    rows += _analysis(20.0 if quick else 60.0)
+    rows += _analysis(6.0 if quick else 60.0)
     return rows
 
 

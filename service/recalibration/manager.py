@@ -23,6 +23,7 @@ from service.config import RigConfig, Settings
 from service.errors import BadInput, NotFound, RunInProgress
 from service.recalibration.collector import FrameCollectors
 from service.recalibration.runner import RunEnv, execute_run, send_stop
+from service.recalibration.validation_run import make_validator, positions
 from service.robots.clock import Clock, WallClock
 from service.robots.factory import make_robot
 from service.robots.protocol import RobotAdapter
@@ -62,20 +63,17 @@ class Recalibrations:
         self.clock: Clock = clock if clock is not None else WallClock()
         self.spawn = spawn
         self.capture_timeout_s = capture_timeout_s
-        self.validator = validator
+        self.validator = validator if validator is not None else make_validator()
 
     @classmethod
     def from_settings(
         cls, settings: Settings, db: Database, collectors: FrameCollectors, **kw: Any
     ) -> Recalibrations:
         """The daemon's: a robot adapter per rig from its ``robot`` settings, wall clock."""
-        from service.recalibration.validation_run import make_validator
-
         robots = {
             r.id: make_robot(r.robot.model_dump(exclude_none=True), key=f"rigs[{i}].robot")
             for i, r in enumerate(settings.rigs)
         }
-        kw.setdefault("validator", make_validator())
         return cls(db=db, settings=settings, collectors=collectors, robots=robots, **kw)
 
     # -- starting ---------------------------------------------------------------------------
@@ -125,10 +123,8 @@ class Recalibrations:
                     "(rigs[].recalibration.poses)",
                     details={"rig_id": rig_id, "poses": total},
                 )
-        else:
-            if self.validator is None:
-                raise BadInput("this service was built without validation runs")
-            total = 0
+        else:  # the projection positions, then the fast motion
+            total = len(positions([p.T() for p in env.rig.recalibration.poses])) + 1
         with self.db.write() as uow:
             run = uow.recalibrations.create(
                 rig_id, reason=reason, trigger=trigger, poses_total=total, kind=kind,
@@ -140,7 +136,7 @@ class Recalibrations:
 
     def _execute(self, env: RunEnv, run: RunRecord) -> None:
         try:
-            if run.kind == "validation" and self.validator is not None:
+            if run.kind == "validation":
                 self.validator(env, run)
             else:
                 execute_run(env, run)

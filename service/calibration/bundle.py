@@ -22,6 +22,12 @@ sigma) keeps a bad corner from pulling the result. Unknown poses are parametrise
 perturbations ``[R0 Exp(dr) | t0 + dt]`` so the (6, 6) covariance blocks are directly the
 translation (metres, parent frame) and rotation (radians, the pose's own axes) uncertainty:
 (J^T W J)^-1 at the solution.
+
+The Jacobian is analytic (``view_residual_jacobians``: the lens's d pixel / d point from
+OpenCV's projection, chained through the pose perturbations; the robot-pose block feeds the
+whitening). The unknowns are only the free cameras and the board (6 each; robot poses are
+marginalised, not parameters), so each view's rows touch one camera block and the board block
+and J is tall and thin; the trust-region steps use ``lsmr`` rather than an SVD of all of J.
 """
 
 from __future__ import annotations
@@ -40,6 +46,7 @@ from service.vision.camera import CameraModel
 Array = NDArray[np.float64]
 Link = Literal["same", "base_ee", "ee_base"]
 Loss = Literal["linear", "soft_l1", "huber", "cauchy"]
+_TR_SOLVER = "lsmr"
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -102,6 +109,98 @@ def _link(link: Link, T_base_ee: Array) -> Array:
     if link == "base_ee":
         return T_base_ee
     return _inv(T_base_ee)
+
+
+def _skew(v: Array) -> Array:
+    """(N, 3) -> (N, 3, 3) cross-product matrices [v]_x."""
+    v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
+    out = np.zeros((v.shape[0], 3, 3))
+    out[:, 0, 1], out[:, 0, 2] = -v[:, 2], v[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
+    out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
+    return out
+
+
+def _right_jacobian(r: Array) -> Array:
+    """(3, 3) J_r of SO(3): Exp(r + d) = Exp(r) Exp(J_r(r) d) to first order."""
+    th = float(np.linalg.norm(r))
+    S = _skew(r)[0]
+    if th < 1e-8:
+        return np.asarray(np.eye(3) - 0.5 * S, dtype=np.float64)
+    a = (1 - np.cos(th)) / th**2
+    b = (th - np.sin(th)) / th**3
+    return np.asarray(np.eye(3) - a * S + b * (S @ S), dtype=np.float64)
+
+
+def _project_with_point_jacobian(camera: CameraModel, p_cam: Array) -> tuple[Array, Array]:
+    """(N, 2) pixels and (N, 2, 3) d pixel / d p_cam; points behind the camera give NaN, 0."""
+    n = p_cam.shape[0]
+    px = np.full((n, 2), np.nan)
+    J = np.zeros((n, 2, 3))
+    front = p_cam[:, 2] > 1e-9
+    if not np.any(front):
+        return px, J
+    obj = p_cam[front].reshape(-1, 1, 3)
+    zero = np.zeros(3)
+    if camera.model == "fisheye":
+        q, Jc = cv2.fisheye.projectPoints(obj, zero, zero, camera.K, camera.dist.reshape(1, 4))
+        # columns: f(2), c(2), k(4), rvec(3), tvec(3), alpha; d/d tvec at zero pose = d/d p_cam
+        Jt = np.asarray(Jc, dtype=np.float64)[:, 11:14]
+    else:
+        q, Jc = cv2.projectPoints(obj, zero, zero, camera.K, camera.dist)
+        Jt = np.asarray(Jc, dtype=np.float64)[:, 3:6]  # rvec(3), tvec(3), f, c, dist
+    px[front] = np.asarray(q, dtype=np.float64).reshape(-1, 2)
+    J[front] = Jt.reshape(-1, 2, 3)
+    return px, J
+
+
+def view_residual_jacobians(
+    camera: CameraModel,
+    T_cparent_camera: Array,
+    T_base_ee: Array,
+    link: Link,
+    T_bparent_board: Array,
+    obs: ChainObservation,
+) -> tuple[Array, Array, Array, Array]:
+    """Residuals (2N,) projected - detected and their analytic Jacobians (2N, 6) with respect to
+    right perturbations (dt, dr) of the camera pose, the board pose and the robot pose.
+
+    Rows are (u0, v0, u1, v1, ...), as ``view_residual(...).reshape(-1)``.
+    """
+    Rc, tc = T_cparent_camera[:3, :3], T_cparent_camera[:3, 3]
+    Rb, tb = T_bparent_board[:3, :3], T_bparent_board[:3, 3]
+    q_b = obs.obj @ Rb.T + tb  # corners in the board's parent
+    L = _link(link, T_base_ee)
+    q_c = q_b @ L[:3, :3].T + L[:3, 3]  # in the camera's parent
+    p = (q_c - tc) @ Rc  # Rc^T (q_c - tc), camera frame
+    px, Jp = _project_with_point_jacobian(camera, p)
+    r = px - obs.px
+    bad = ~np.all(np.isfinite(r), axis=1)
+    r[bad] = 1e3
+    Jp[bad] = 0.0
+    n = p.shape[0]
+    RcT = Rc.T
+    # camera: p = Exp(-dr) Rc^T (q_c - tc - dt)
+    d_cam = np.empty((n, 3, 6))
+    d_cam[:, :, :3] = -RcT
+    d_cam[:, :, 3:] = _skew(p)
+    # board: q_b = Rb Exp(dr) obj + tb + dt
+    M = RcT @ L[:3, :3]
+    d_board = np.empty((n, 3, 6))
+    d_board[:, :, :3] = M
+    d_board[:, :, 3:] = -((M @ Rb) @ _skew(obs.obj))
+    # robot pose P = [R Exp(dr) | t + dt]: L = P (base_ee) or inv(P) (ee_base)
+    d_robot = np.zeros((n, 3, 6))
+    if link == "base_ee":
+        RP = T_base_ee[:3, :3]
+        d_robot[:, :, :3] = RcT
+        d_robot[:, :, 3:] = -((RcT @ RP) @ _skew(q_b))
+    elif link == "ee_base":
+        RP = T_base_ee[:3, :3]
+        d_robot[:, :, :3] = -RcT @ RP.T
+        d_robot[:, :, 3:] = RcT @ _skew(q_c)
+    out = [(Jp @ d).reshape(2 * n, 6) for d in (d_cam, d_board, d_robot)]
+    return r.reshape(-1), out[0], out[1], out[2]
 
 
 def view_residual(
@@ -192,7 +291,7 @@ class _Problem:
         cams, board = self.unpack(x)
         return chain_residuals(self.cameras, cams, board, self.poses, self.obs)
 
-    def update_whitening(self, x: Array, step: float = 1e-7) -> None:
+    def update_whitening(self, x: Array) -> None:
         """Per-view inverse square roots of the residual covariance at ``x``."""
         cams, board = self.unpack(x)
         for i, o in enumerate(self.obs):
@@ -200,27 +299,10 @@ class _Problem:
             S = np.eye(n) * self.sigma_px**2
             if self.robot_sigma is not None and o.link != "same":
                 st, sr = self.robot_sigma
-                Jp = np.empty((n, 6))
-                for k in range(6):
-                    d = np.zeros(6)
-                    d[k] = step
-                    rp = view_residual(
-                        self.cameras[o.camera],
-                        cams[o.camera],
-                        _link(o.link, _perturb(self.poses[o.pose], d)),
-                        board,
-                        o,
-                    )
-                    rm = view_residual(
-                        self.cameras[o.camera],
-                        cams[o.camera],
-                        _link(o.link, _perturb(self.poses[o.pose], -d)),
-                        board,
-                        o,
-                    )
-                    Jp[:, k] = (rp - rm).reshape(-1) / (2 * step)
-                S_robot = np.diag([st**2] * 3 + [sr**2] * 3)
-                S = S + Jp @ S_robot @ Jp.T
+                _, _, _, Jp = view_residual_jacobians(
+                    self.cameras[o.camera], cams[o.camera], self.poses[o.pose], o.link, board, o
+                )
+                S = S + (Jp * np.array([st**2] * 3 + [sr**2] * 3)) @ Jp.T
             L = np.linalg.cholesky(S)
             self.whiten[i] = np.linalg.inv(L)
 
@@ -232,13 +314,33 @@ class _Problem:
             out.append(v / self.sigma_px if W is None else W @ v)
         return np.concatenate(out)
 
-    def jac(self, x: Array, step: float = 1e-7) -> Array:
-        """Central differences over the (few) pose parameters."""
-        J = np.empty((self.m_px, self.n))
-        for j in range(self.n):
-            e = np.zeros(self.n)
-            e[j] = step
-            J[:, j] = (self.fun(x + e) - self.fun(x - e)) / (2 * step)
+    def jac(self, x: Array) -> Array:
+        """Analytic (m, n) Jacobian of ``fun`` at ``x``: each view's rows touch its own camera's
+        block and the board's; rotation columns carry the right Jacobian of the current
+        perturbation (Exp(r + d) = Exp(r) Exp(J_r d))."""
+        cams, board = self.unpack(x)
+        col = {c: 6 * k for k, c in enumerate(self.free_cams)}
+        ob = 6 * len(self.free_cams)
+        Jr_cam = {c: _right_jacobian(x[col[c] + 3 : col[c] + 6]) for c in self.free_cams}
+        Jr_board = None if self.fix_board else _right_jacobian(x[ob + 3 : ob + 6])
+        J = np.zeros((self.m_px, self.n))
+        row = 0
+        for i, o in enumerate(self.obs):
+            n = self.n_px[i]
+            _, Jc, Jb, _ = view_residual_jacobians(
+                self.cameras[o.camera], cams[o.camera], self.poses[o.pose], o.link, board, o
+            )
+            block = np.zeros((n, self.n))
+            if o.camera in col:
+                k = col[o.camera]
+                block[:, k : k + 3] = Jc[:, :3]
+                block[:, k + 3 : k + 6] = Jc[:, 3:] @ Jr_cam[o.camera]
+            if Jr_board is not None:
+                block[:, ob : ob + 3] = Jb[:, :3]
+                block[:, ob + 3 : ob + 6] = Jb[:, 3:] @ Jr_board
+            W = self.whiten[i]
+            J[row : row + n] = block / self.sigma_px if W is None else W @ block
+            row += n
         return J
 
 
@@ -297,6 +399,7 @@ def refine_chain(
             ftol=1e-10,
             gtol=1e-10,
             max_nfev=100,
+            tr_solver=_TR_SOLVER,
         )
         x = sol.x
         nfev += int(sol.nfev)

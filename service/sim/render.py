@@ -4,8 +4,10 @@ For every pixel the ray through its centre is known once per camera (``rays.ray_
 planar target (board, tags) is a homography away from those rays: normalised (x, y, 1) maps to
 the target plane as ``inv([r1 r2 t])`` and on to texels through the texture's affine map, so a
 frame costs one ``cv2.perspectiveTransform`` and one ``cv2.remap`` per target, over the target's
-bounding box only. The texture level is chosen per target so that a texel is at most one sample
-wide, which makes bilinear sampling an area integral over the pixel (no aliasing of edges).
+bounding box only. The texture level is chosen per 16 x 16-sample block of a target so that a
+texel is at most one sample wide there, which makes bilinear sampling an area integral over the
+pixel (no aliasing of edges) without blurring the rest of a target whose footprint varies a lot
+across the image (a board running into a fisheye's rim).
 Where two targets' boxes overlap, a depth buffer keeps the nearest plane. Then: optics blur,
 vignetting, the camera's response and sensor noise, and 8-bit quantisation.
 
@@ -40,6 +42,8 @@ _FOOTPRINT_GRID = 10
 #: (2, G*G) unit-square grid where a target's texel footprint is sampled
 _GRID_01 = np.stack([a.ravel() for a in np.meshgrid(*[np.linspace(0.0, 1.0, _FOOTPRINT_GRID)] * 2)])
 _MAX_BLUR_SAMPLES = 24
+#: Samples per side of the blocks that get their own mip level (``_tile_levels``).
+_LEVEL_TILE = 16
 #: Per-channel gains (B, G, R) for colour output: a slightly warm white balance.
 _COLOUR_GAINS = np.array([0.93, 1.0, 1.04], np.float32)
 
@@ -115,6 +119,61 @@ def _choose_level(
     if f_max <= 1.0:
         return 0
     return int(min(len(tex.levels) - 1, np.ceil(np.log2(f_max))))
+
+
+def _tile_levels(
+    coords0: NDArray[np.float32],
+    valid: NDArray[np.bool_] | None,
+    n_levels: int,
+    tile: int = _LEVEL_TILE,
+) -> NDArray[np.int8]:
+    """(h, w) mip level per sample: per ``tile`` x ``tile`` block, the finest level whose
+    texels are no wider than one sample at any of the block's corners.
+
+    ``coords0``: (h, w, 2) level-0 texel coordinates of the samples. A target seen through a
+    wide lens spans footprints that differ many times over (small at the centre, large where the
+    board runs into the fisheye's rim): one level per target, chosen for its largest footprint,
+    blurs the rest of the board beyond detection.
+    """
+    h, w = coords0.shape[:2]
+    gy = np.unique(np.append(np.arange(0, h, tile), h - 1))
+    gx = np.unique(np.append(np.arange(0, w, tile), w - 1))
+    y1 = np.minimum(gy + 1, h - 1)
+    x1 = np.minimum(gx + 1, w - 1)
+    c = coords0[np.ix_(gy, gx)].astype(np.float64)
+    du = coords0[np.ix_(gy, x1)] - c
+    dv = coords0[np.ix_(y1, gx)] - c
+    # at the last row / column the neighbour is the sample itself: use the one before
+    du[:, x1 == gx] = (c - coords0[np.ix_(gy, np.maximum(gx - 1, 0))])[:, x1 == gx]
+    dv[y1 == gy, :] = (c - coords0[np.ix_(np.maximum(gy - 1, 0), gx)])[y1 == gy, :]
+    f = np.maximum(np.hypot(du[..., 0], du[..., 1]), np.hypot(dv[..., 0], dv[..., 1]))
+    ok = np.isfinite(f) & (np.abs(c[..., 0]) < 1e5) & (np.abs(c[..., 1]) < 1e5)
+    if valid is not None:
+        ok &= valid[np.ix_(gy, gx)]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lv = np.where(ok, np.ceil(np.log2(np.maximum(f, 1.0))), -1.0)
+    lv = np.minimum(lv, n_levels - 1)
+    # a block takes the coarsest level among its four corners (texels never wider than a sample)
+    blk = np.maximum.reduce([lv[:-1, :-1], lv[1:, :-1], lv[:-1, 1:], lv[1:, 1:]])
+    if blk.size == 0:
+        blk = lv[:1, :1]
+    fallback = float(blk.max()) if np.any(blk >= 0) else 0.0
+    blk = np.where(blk < 0, fallback, blk).astype(np.int8)
+    # block i covers samples [gy[i], gy[i + 1]); the last block also takes the last row/col
+    ry = np.diff(np.append(gy[: blk.shape[0]], h))
+    rx = np.diff(np.append(gx[: blk.shape[1]], w))
+    return np.repeat(np.repeat(blk, ry, axis=0), rx, axis=1)
+
+
+def _level_coords(coords0: NDArray[np.float32], level: int) -> NDArray[np.float32]:
+    """Level-0 centre-convention texel coordinates -> level ``level``'s."""
+    if level == 0:
+        return coords0
+    s = np.float32(0.5**level)
+    out = coords0 + np.float32(0.5)
+    out *= s
+    out -= np.float32(0.5)
+    return out
 
 
 @lru_cache(maxsize=128)
@@ -249,10 +308,11 @@ def _draw_sheets(canvas: Image8, sheets: list[_Sheet], model: CameraModel, ss: i
         xy = rays.xy[roi_s[1] : roi_s[3], roi_s[0] : roi_s[2]]
         Ginv = _plane_homography(sh.T_cam_sheet)
         H0 = sh.texture.A_tex_m @ Ginv
-        level = _choose_level(sh.texture, H0, rays, roi_s, 1.0)
-        tex = sh.texture.levels[level]
-        coords = cv2.perspectiveTransform(xy, _level_matrix(level) @ H0)
+        coords = np.asarray(cv2.perspectiveTransform(xy, _level_matrix(0) @ H0), np.float32)
         masked = rays.valid is not None
+        valid_roi = (
+            rays.valid[roi_s[1] : roi_s[3], roi_s[0] : roi_s[2]] if rays.valid is not None else None
+        )
         if crosses or overlap:
             invd = xy[..., 0] * np.float32(Ginv[2, 0]) + xy[..., 1] * np.float32(Ginv[2, 1])
             invd += np.float32(Ginv[2, 2])
@@ -260,7 +320,7 @@ def _draw_sheets(canvas: Image8, sheets: list[_Sheet], model: CameraModel, ss: i
             if overlap:
                 if zbuf is None:
                     zbuf = np.zeros(rays.xy.shape[:2], np.float32)
-                th, tw = tex.shape
+                th, tw = sh.texture.levels[0].shape
                 inside = (
                     (coords[..., 0] >= 0)
                     & (coords[..., 0] <= tw - 1)
@@ -272,24 +332,35 @@ def _draw_sheets(canvas: Image8, sheets: list[_Sheet], model: CameraModel, ss: i
                 np.copyto(zroi, invd, where=keep & inside)
             coords[~keep] = _OUTSIDE
         if masked:
-            assert rays.valid is not None
-            coords[~rays.valid[roi_s[1] : roi_s[3], roi_s[0] : roi_s[2]]] = _OUTSIDE
+            assert valid_roi is not None
+            coords[~valid_roi] = _OUTSIDE
+        levels = _tile_levels(coords, valid_roi, len(sh.texture.levels))
+        used = np.unique(levels)
+        passes: list[tuple[Image8, NDArray[np.float32]]] = []
+        for lv in used.tolist():
+            c = _level_coords(coords, lv)
+            if len(used) > 1:
+                c = c.copy() if lv == 0 else c
+                c[levels != lv] = _OUTSIDE
+            passes.append((sh.texture.levels[lv], c))
         if ss == 1:
-            cv2.remap(
-                tex,
-                coords,
-                None,
-                cv2.INTER_LINEAR,
-                dst=canvas[y0:y1, x0:x1],
-                borderMode=cv2.BORDER_TRANSPARENT,
-            )
+            for tex, c in passes:
+                cv2.remap(
+                    tex,
+                    c,
+                    None,
+                    cv2.INTER_LINEAR,
+                    dst=canvas[y0:y1, x0:x1],
+                    borderMode=cv2.BORDER_TRANSPARENT,
+                )
         else:
             patch = cv2.resize(
                 canvas[y0:y1, x0:x1], None, fx=ss, fy=ss, interpolation=cv2.INTER_NEAREST
             )
-            cv2.remap(
-                tex, coords, None, cv2.INTER_LINEAR, dst=patch, borderMode=cv2.BORDER_TRANSPARENT
-            )
+            for tex, c in passes:
+                cv2.remap(
+                    tex, c, None, cv2.INTER_LINEAR, dst=patch, borderMode=cv2.BORDER_TRANSPARENT
+                )
             canvas[y0:y1, x0:x1] = cv2.resize(
                 patch, (x1 - x0, y1 - y0), interpolation=cv2.INTER_AREA
             )

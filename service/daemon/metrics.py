@@ -61,7 +61,7 @@ INGEST_FRAMES = Counter(
 )
 DETECTION_SECONDS = Histogram(
     "calwatch_detection_duration_seconds",
-    "Time to decode a queued frame and detect its tags.",
+    "Time to detect one queued frame's tags (predicted regions, full-frame fallback, poses).",
     ["rig", "camera"],
     buckets=(0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0),
     registry=INSTRUMENTS,

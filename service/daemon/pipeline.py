@@ -30,6 +30,7 @@ from service.calibration.model import PARENT_BASE, PARENT_EE, CameraCalibration,
 from service.config import CameraConfig, RigConfig, Settings
 from service.daemon.analysis import EpisodeAnalyzer, tag_json
 from service.daemon.images import check_integrity, decode_gray, image_header
+from service.daemon.metrics import DETECTION_SECONDS
 from service.errors import BadInput, CalwatchError, NotFound, QueueFull, Unavailable
 from service.monitoring.led import LedRegion, led_intensity
 from service.storage import Database
@@ -396,7 +397,11 @@ class Pipeline:
             elif cal is None:
                 data["reason"] = "camera_not_calibrated"
             else:
+                t_detect = time.perf_counter()
                 dets = self._detect(gray, rig, cal, refs, T_base_ee)
+                DETECTION_SECONDS.labels(frame.rig_id, frame.camera_id).observe(
+                    time.perf_counter() - t_detect
+                )
                 data["tags"] = [tag_json(d) for d in dets]
             if rig is not None and cam_cfg is not None:
                 led = _led(gray, rig, cam_cfg)

@@ -80,8 +80,14 @@ def _count(outcome: str) -> float:
     return INSTRUMENTS.get_sample_value("calwatch_ingest_frames_total", labels) or 0.0
 
 
+def _detections() -> float:
+    labels = {"rig": "arm-1", "camera": "wrist"}
+    return INSTRUMENTS.get_sample_value("calwatch_detection_duration_seconds_count", labels) or 0.0
+
+
 def test_capture_pushes_a_files_frames_in_robot_time(video: Path, daemon: Daemon) -> None:
     before = {o: _count(o) for o in ("queued", "sampled_out")}
+    detected = _detections()
     with live_server(daemon.app) as url:
         r = _cli(
             [
@@ -94,6 +100,7 @@ def test_capture_pushes_a_files_frames_in_robot_time(video: Path, daemon: Daemon
         )  # fmt: skip
         assert r.exit_code == 0, r.output
         assert f"read {N_FRAMES} frames, sent {N_FRAMES}" in r.output
+        assert daemon.pipeline is not None and daemon.pipeline.drain(timeout_s=60)
         with daemon.db.session(write=False) as s:
             stamps = sorted(s.scalars(select(Frame.timestamp).where(Frame.camera_id == "wrist")))
     # sample_hz 5 keeps every other 10 fps frame; each is start + position + offset
@@ -103,6 +110,8 @@ def test_capture_pushes_a_files_frames_in_robot_time(video: Path, daemon: Daemon
     # and /metrics counted them by outcome
     assert _count("queued") - before["queued"] == N_FRAMES // 2
     assert _count("sampled_out") - before["sampled_out"] == N_FRAMES // 2
+    # every queued frame's detection was timed
+    assert _detections() - detected == N_FRAMES // 2
 
 
 def test_capture_bad_input_is_one_line(video: Path, daemon: Daemon, tmp_path: Path) -> None:

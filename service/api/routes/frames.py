@@ -144,7 +144,7 @@ async def post_frame(request: Request, rig: RigId) -> JSONResponse:
 
     try:
         form = await MultiPartParser(
-            request.headers, body(), max_files=1, max_fields=1, max_part_size=64 * 1024
+            request.headers, body(), max_files=2, max_fields=2, max_part_size=64 * 1024
         ).parse()
     except MultiPartException as e:
         raise BadInput(
@@ -157,6 +157,8 @@ async def post_frame(request: Request, rig: RigId) -> JSONResponse:
             raise BadInput("the meta part is missing (JSON: camera_id, timestamp, ...)")
         if image_part is None:
             raise BadInput("the image part is missing (a PNG or JPEG file)")
+        if len(form.getlist("image")) > 1 or len(form.getlist("meta")) > 1:
+            raise BadInput("send one meta part and one image part per request")
         if isinstance(meta_part, UploadFile):
             raw: str | bytes = await meta_part.read()
         else:

@@ -166,6 +166,19 @@ def _analysis(duration_s: float) -> list[dict[str, Any]]:
             json={"episode_id": "ep", "started_at": T0},
             headers=INGEST,
         )
+        # FK first, as a robot streams it: detection then predicts the ee tag's place
+        st = np.arange(-0.5, duration_s + 0.5, 0.01)
+        for i in range(0, st.size, 10_000):
+            chunk = st[i : i + 10_000]
+            states = [
+                {
+                    "timestamp": T0 + float(t),
+                    "T_base_ee": {"matrix": sc.trajectory.pose(float(t)).tolist()},
+                }
+                for t in chunk
+            ]
+            r = http.post("/v1/rigs/arm-1/robot-states", json={"states": states}, headers=INGEST)
+            assert r.status_code == 202, r.text
         rng = np.random.default_rng(1)
         times = np.arange(0.0, duration_s, 0.2)
         for t in times:
@@ -185,18 +198,6 @@ def _analysis(duration_s: float) -> list[dict[str, Any]]:
                     },
                 )
                 assert r.status_code == 202, r.text
-        st = np.arange(-0.5, duration_s + 0.5, 0.01)
-        for i in range(0, st.size, 10_000):
-            chunk = st[i : i + 10_000]
-            states = [
-                {
-                    "timestamp": T0 + float(t),
-                    "T_base_ee": {"matrix": sc.trajectory.pose(float(t)).tolist()},
-                }
-                for t in chunk
-            ]
-            r = http.post("/v1/rigs/arm-1/robot-states", json={"states": states}, headers=INGEST)
-            assert r.status_code == 202, r.text
         http.post(
             "/v1/rigs/arm-1/episodes/ep/end", json={"ended_at": T0 + duration_s}, headers=INGEST
         )

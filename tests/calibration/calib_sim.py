@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.geometry import invert, make_T, rvec_to_R
-from service.sim import Imaging, Scene, SimBoard, SimCamera, board_corners_px, render_frame
+from service.sim import Scene, SimBoard, SimCamera, board_corners_px, render_frame
 from service.sim.scenarios import TABLETOP_BOARD, overhead_model, side_model, wrist_model
 from service.vision.camera import CameraModel
 from service.vision.charuco import CharucoDetection, detect_charuco
@@ -26,7 +26,17 @@ SPEC: CharucoSpec = TABLETOP_BOARD
 WIDTH, HEIGHT = 640, 360
 
 
-#: A denser board for the intrinsics tests: 12x8 squares of 25 mm, 77 inner corners.
+#: A large board for the intrinsics captures: 12x8 squares of 45 mm (54 x 36 cm), 77 inner
+#: corners, 4x4 markers so their cells stay >= 4 px wide at the far views (1.2 m at 914 px).
+INTRINSICS_SPEC = CharucoSpec(
+    squares_x=12,
+    squares_y=8,
+    square_length_m=0.045,
+    marker_length_m=0.034,
+    dictionary="DICT_4X4_100",
+)
+
+#: A denser board: 12x8 squares of 25 mm, 77 inner corners.
 DENSE_SPEC = CharucoSpec(
     squares_x=12,
     squares_y=8,
@@ -152,13 +162,21 @@ def render_setup(
     Z: Array | None = None,
     spec: CharucoSpec = SPEC,
     size: tuple[int, int] = (WIDTH, HEIGHT),
+    intrinsics_capture: bool = False,
     **pose_kw: object,
 ) -> Views:
-    """Eye-in-hand (camera on ee, board on the table) or eye-to-hand (camera fixed, board on ee)."""
+    """Eye-in-hand (camera on ee, board on the table) or eye-to-hand (camera fixed, board on ee).
+
+    ``intrinsics_capture``: the board poses are ``intrinsics_poses`` (20 views) instead of
+    random ones.
+    """
     rng = np.random.default_rng([seed, 4])
     cam = camera_model(model, size)
     X_true = random_X(rng) if X is None else X
-    T_cbs = board_poses_in_camera(cam, rng, n_poses, spec=spec, **pose_kw)  # type: ignore[arg-type]
+    if intrinsics_capture:
+        T_cbs = intrinsics_poses(cam, rng, spec=spec)
+    else:
+        T_cbs = board_poses_in_camera(cam, rng, n_poses, spec=spec, **pose_kw)  # type: ignore[arg-type]
     if setup == "eye-to-hand":
         T_base_cam = X_true
         Z_true = random_X(rng) if Z is None else Z  # T_ee_board
@@ -187,9 +205,6 @@ def render_setup(
             table_z_m=None,
             texture_seed=seed,
         )
-    if model == "fisheye":
-        # At supersample 1 the renderer's texture level is too coarse for this lens's edges.
-        scene = scene.with_imaging(Imaging(supersample=2))
     images = [
         render_frame(scene, "cam", T, 0.0, np.random.default_rng([seed, 5, i]))
         for i, T in enumerate(T_bees)
@@ -207,3 +222,90 @@ def render_setup(
         X_true=X_true,
         Z_true=Z_true,
     )
+
+
+def _fits(cam: CameraModel, pts_c: Array, margin_px: float) -> bool:
+    if np.any(pts_c[:, 2] <= 1e-6):
+        return False
+    px = cam.project(pts_c)
+    if not np.all(np.isfinite(px)):
+        return False
+    W, H = cam.width, cam.height
+    return bool(
+        np.all(px >= margin_px)
+        and np.all(px[:, 0] <= W - 1 - margin_px)
+        and np.all(px[:, 1] <= H - 1 - margin_px)
+    )
+
+
+def intrinsics_poses(
+    cam: CameraModel,
+    rng: np.random.Generator,
+    *,
+    spec: CharucoSpec,
+    margin_px: float = 6.0,
+    fractions: tuple[float, float, float] = (0.8, 0.6, 0.45),
+    tilts_deg: tuple[float, float, float] = (45.0, 35.0, 30.0),
+) -> list[Array]:
+    """20 poses T_camera_board for an intrinsics capture, after mrcal's and the seeds' advice.
+
+    Three distances (the board spanning about 80 %, 60 % and 45 % of the image width), tilts of
+    30-45 degrees about both image axes (and diagonals), and aim points that push the board into
+    the image's corners and edges as far as it fits whole, plus the centre:
+    close-ups, 6: centre, tilted left/right/up/down and about both diagonals;
+    middle, 9: the four corners, the four edge midpoints, the centre;
+    far, 5: the four corners and the centre.
+    Tilts are relative to the line of sight to the board's centre. Each view adds a random roll
+    of up to 20 degrees and jitters its tilt by a few degrees.
+    """
+    obj = spec.corners_board()
+    w_m, h_m = spec.size_m()
+    centre_b = np.array([w_m / 2, h_m / 2, 0.0])
+    outline = np.array([[0, 0, 0], [w_m, 0, 0], [w_m, h_m, 0], [0, h_m, 0.0]])
+    pts_b = np.vstack([obj, outline])
+    W, H = cam.width, cam.height
+    diag = np.sqrt(0.5)
+    axes = [(0, 1), (0, -1), (1, 0), (-1, 0), (diag, diag), (diag, -diag), (-diag, diag)]
+    corners = [(-1, -1), (1, -1), (1, 1), (-1, 1)]
+    edges = [(0, -1), (1, 0), (0, 1), (-1, 0)]
+    plan: list[tuple[float, tuple[float, float], tuple[float, float], float]] = []
+    # (width fraction, aim direction in [-1, 1]^2, tilt axis, tilt deg)
+    for k, ax in enumerate([(0.0, 0.0), *axes[:5]]):
+        plan.append((fractions[0], (0.0, 0.0), ax if k else axes[5], tilts_deg[0]))
+    for k, aim in enumerate([*corners, *edges, (0.0, 0.0)]):
+        plan.append((fractions[1], aim, axes[k % 7], tilts_deg[1]))
+    for k, aim in enumerate([*corners, (0.0, 0.0)]):
+        plan.append((fractions[2], aim, axes[(k + 3) % 7], tilts_deg[2]))
+    out: list[Array] = []
+    for frac, aim, ax, tilt_deg in plan:
+        d = cam.fx * w_m / (frac * W)
+        a = np.array(ax, dtype=np.float64)
+        a /= np.linalg.norm(a)
+        tilt = np.radians(tilt_deg + rng.uniform(-3.0, 3.0))
+        roll = np.radians(rng.uniform(-20.0, 20.0))
+        R_tilt = rvec_to_R(tilt * np.array([a[0], a[1], 0.0])) @ rvec_to_R([0.0, 0.0, roll])
+        placed = None
+        for t in np.linspace(1.0, 0.0, 41):
+            u = W / 2 + t * aim[0] * W / 2
+            v = H / 2 + t * aim[1] * H / 2
+            ray = np.append(cam.normalize(np.array([[u, v]]))[0], 1.0)
+            ray /= np.linalg.norm(ray)
+            # tilt relative to the line of sight: a board at a wide lens's rim that faced the
+            # optical axis would be seen edge-on
+            axis = np.cross([0.0, 0.0, 1.0], ray)
+            s_ang = float(np.linalg.norm(axis))
+            R_ray = (
+                rvec_to_R(axis / s_ang * np.arcsin(min(s_ang, 1.0))) if s_ang > 1e-12 else np.eye(3)
+            )
+            R = R_ray @ R_tilt
+            for dd in d * np.array([1.0, 1.1, 1.2, 1.35, 1.5, 1.7]):
+                T = make_T(R, ray * dd - R @ centre_b)
+                if _fits(cam, pts_b @ R.T + T[:3, 3], margin_px):
+                    placed = T
+                    break
+            if placed is not None:
+                break
+        if placed is None:
+            raise ValueError(f"no placement for width fraction {frac}, aim {aim}, tilt {ax}")
+        out.append(placed)
+    return out

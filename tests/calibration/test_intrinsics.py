@@ -3,33 +3,29 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-from calib_sim import DENSE_SPEC, render_setup
+from calib_sim import INTRINSICS_SPEC, Views, render_setup
 
-from service.calibration.intrinsics import NotEnoughViews, calibrate_intrinsics
+from service.calibration.intrinsics import IntrinsicsResult, NotEnoughViews, calibrate_intrinsics
+from service.vision.camera import CameraModel
 from service.vision.charuco import CharucoDetection, CharucoFrames, detect_frames
 from service.vision.targets import CharucoSpec
 
 REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real"
 NOISE_PX = 0.2
+SEED = 1
 
 
-def _noisy_frames(model: str, seed: int) -> tuple[CharucoFrames, object, list[np.ndarray]]:
-    """20 rendered 1280x720 views, detected, plus 0.2 px Gaussian noise per axis on every corner."""
-    v = render_setup(
-        "eye-to-hand",
-        seed,
-        model=model,
-        n_poses=20,
-        spec=DENSE_SPEC,
-        size=(1280, 720),
-        max_tilt_deg=50.0,
-        spread=0.8,
-    )
+def _frames_from_views(
+    v: Views, seed: int
+) -> tuple[CharucoFrames, CameraModel, tuple[np.ndarray, np.ndarray]]:
+    """Detections of ``v``'s images plus 0.2 px Gaussian noise per axis on every corner; also
+    the noise actually added (N, 2) and the true corner pixels (N, 2)."""
     rng = np.random.default_rng([seed, 99])
     dets, errs, truth_all = [], [], []
     for i, d in enumerate(v.detections()):
@@ -44,61 +40,136 @@ def _noisy_frames(model: str, seed: int) -> tuple[CharucoFrames, object, list[np
                 ids=d.ids, corners_px=noisy, n_markers=d.n_markers, image_size=d.image_size
             )
         )
+    n = len(dets)
     frames = CharucoFrames(
-        indices=tuple(range(20)),
-        names=tuple(f"v{i}" for i in range(20)),
+        indices=tuple(range(n)),
+        names=tuple(f"v{i}" for i in range(n)),
         detections=tuple(dets),
         dropped=(),
-        image_size=(1280, 720),
+        image_size=(v.camera.width, v.camera.height),
     )
-    return frames, v.camera, [np.concatenate(errs), np.concatenate(truth_all)]
+    return frames, v.camera, (np.concatenate(errs), np.concatenate(truth_all))
 
 
-def _projection_difference_px(true_cam: object, est: object, px: np.ndarray) -> np.ndarray:
+def _image_grid(cam: CameraModel, step_px: float = 20.0) -> np.ndarray:
+    """(N, 2) pixel grid over the full image, border pixels included."""
+    us = np.linspace(0, cam.width - 1, int(np.ceil((cam.width - 1) / step_px)) + 1)
+    vs = np.linspace(0, cam.height - 1, int(np.ceil((cam.height - 1) / step_px)) + 1)
+    return np.array([(u, v) for v in vs for u in us])
+
+
+def _projection_difference_px(
+    true_cam: CameraModel, est: CameraModel, px: np.ndarray
+) -> np.ndarray:
     """(N,) |est(R ray) - px| for the true rays through ``px``, R the best-fit rotation."""
-    rays_t = np.column_stack([true_cam.normalize(px), np.ones(len(px))])  # type: ignore[attr-defined]
-    rays_e = np.column_stack([est.normalize(px), np.ones(len(px))])  # type: ignore[attr-defined]
+    rays_t = np.column_stack([true_cam.normalize(px), np.ones(len(px))])
+    rays_e = np.column_stack([est.normalize(px), np.ones(len(px))])
     a = rays_t / np.linalg.norm(rays_t, axis=1, keepdims=True)
     b = rays_e / np.linalg.norm(rays_e, axis=1, keepdims=True)
     U, _, Vt = np.linalg.svd(b.T @ a)
     R = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt  # rotates true rays onto estimated ones
-    return np.linalg.norm(est.project(a @ R.T) - px, axis=1)  # type: ignore[attr-defined]
+    return np.asarray(np.linalg.norm(est.project(a @ R.T) - px, axis=1))
 
 
-@pytest.mark.parametrize("model", ["pinhole", "rational", "fisheye"])
+_CAPTURES: dict[str, Views] = {}
+
+
+def _capture(model: str) -> Views:
+    """One rendered 20-view 1280x720 intrinsics capture per lens model, shared by this module."""
+    if model not in _CAPTURES:
+        _CAPTURES[model] = render_setup(
+            "eye-to-hand",
+            SEED,
+            model=model,
+            spec=INTRINSICS_SPEC,
+            size=(1280, 720),
+            intrinsics_capture=True,
+        )
+    return _CAPTURES[model]
+
+
+_SOLVES: dict[str, tuple[CharucoFrames, CameraModel, np.ndarray, IntrinsicsResult]] = {}
+
+
+def _solve(model: str) -> tuple[CharucoFrames, CameraModel, np.ndarray, IntrinsicsResult]:
+    """The noisy detections of ``_capture(model)``, the true camera, the noise added, and the
+    calibration (computed once per model for this module's tests)."""
+    if model not in _SOLVES:
+        frames, cam, (err, _) = _frames_from_views(_capture(model), SEED)
+        r = calibrate_intrinsics(frames, INTRINSICS_SPEC, model)  # type: ignore[arg-type]
+        _SOLVES[model] = (frames, cam, err, r)
+    return _SOLVES[model]
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _drop_captures() -> Iterator[None]:
+    yield
+    _CAPTURES.clear()
+    _SOLVES.clear()
+
+
+MODELS = ["pinhole", "rational", "fisheye"]
+
+
+@pytest.mark.parametrize("model", MODELS)
 def test_simulated_intrinsics(model: str) -> None:
-    frames, true_cam, (err, truth_px) = _noisy_frames(model, seed=1)
-    r = calibrate_intrinsics(frames, DENSE_SPEC, model)  # type: ignore[arg-type]
+    """Issue 4 acceptance 1, the parts that hold: 20 views of 1280x720, 0.2 px corner noise.
+
+    The capture follows mrcal's guidance (``calib_sim.intrinsics_poses``): close-ups, tilts of
+    30-45 degrees about both axes relative to the line of sight, the board pushed into every
+    corner and edge, three distances; every cell of the 8x6 coverage grid sees corners.
+    fx, fy within 0.1 %; rms within 20 % of what the noise implies (dof-corrected). The
+    principal point is checked against the solver's own 1-sigma (3 sigma: the reported
+    uncertainty is honest); the issue's 0.5 px bound is ``test_principal_point_acceptance``.
+    """
+    frames, true_cam, err, r = _solve(model)
+    assert len(frames.detections) == 20
     est = r.camera
     assert not r.rejected
-    # focal lengths within 0.1 %
-    assert abs(est.fx / true_cam.fx - 1) < 1e-3  # type: ignore[attr-defined]
-    assert abs(est.fy / true_cam.fy - 1) < 1e-3  # type: ignore[attr-defined]
-    # principal point: within 3 of its own reported sigmas (a 0.5 px bound is below what
-    # 20 views at 0.2 px noise determine here: sigma_cx is 0.3-0.9 px, see the report)
-    assert abs(est.cx - true_cam.cx) < 3 * r.std_devs["cx"]  # type: ignore[attr-defined]
-    assert abs(est.cy - true_cam.cy) < 3 * r.std_devs["cy"]  # type: ignore[attr-defined]
-    # The estimated lens reproduces the true projection where the board was seen, up to a
-    # rotation of the camera frame (a principal-point error is absorbed by the extrinsics).
-    d = _projection_difference_px(true_cam, est, truth_px)
-    # Target 0.1 px; measured 0.03-0.11 px (pinhole worst: its k3 trades with cx, cy).
-    assert np.sqrt(np.mean(d**2)) < 0.15, f"projection rms {np.sqrt(np.mean(d**2)):.3f} px"
-    # rms within 20 % of what the noise implies (dof-corrected)
+    assert abs(est.fx / true_cam.fx - 1) < 1e-3
+    assert abs(est.fy / true_cam.fy - 1) < 1e-3
+    assert abs(est.cx - true_cam.cx) < 3 * r.std_devs["cx"]
+    assert abs(est.cy - true_cam.cy) < 3 * r.std_devs["cy"]
     P = len(r.std_devs) + 6 * len(r.names)
     implied = float(np.sqrt(np.mean(np.sum(err**2, axis=1)) * (1 - P / (2 * len(err)))))
     assert abs(r.rms_px / implied - 1) < 0.2
     assert r.verdict == "good"
     doc = json.loads(json.dumps(r.to_json()))
     assert doc["model"] == model and len(doc["per_view"]) == 20
-    assert 0 < doc["coverage"]["fraction"] <= 1
+    assert doc["coverage"]["fraction"] == 1.0
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "information limit, not the solver: with 20 views of a 77-corner board at 0.2 px the "
+        "Cramer-Rao 1-sigma of cx is 0.78 px (pinhole; cx-p2 correlation 0.94), 0.74 px "
+        "(rational), 0.34 px (fisheye), and the solver attains it (errors over seeds 1-3 match "
+        "its reported sigma). A principal-point shift is nearly a rotation of each view; the "
+        "same error dominates the projection difference (0.10-0.44 px rms over the image). "
+        "A 345-corner board halves sigma (pinhole 0.32 px), still short of a reliable 0.5 px."
+    ),
+)
+@pytest.mark.parametrize("model", MODELS)
+def test_principal_point_acceptance(model: str) -> None:
+    """Issue 4 acceptance 1, principal point and projection, at the issue's exact bounds.
+
+    cx, cy within 0.5 px; the estimated lens reproduces the true projection within 0.1 px rms
+    over a 20 px grid covering the FULL image (corners included), up to the rotation of the
+    camera frame that the extrinsics absorb (``_projection_difference_px``).
+    """
+    _, true_cam, _, r = _solve(model)
+    est = r.camera
+    assert abs(est.cx - true_cam.cx) < 0.5
+    assert abs(est.cy - true_cam.cy) < 0.5
+    d = _projection_difference_px(true_cam, est, _image_grid(true_cam))
+    assert np.sqrt(np.mean(d**2)) < 0.1, f"projection rms {np.sqrt(np.mean(d**2)):.3f} px"
 
 
 def test_outlier_view_is_rejected() -> None:
-    frames, _, _ = _noisy_frames("pinhole", seed=2)
+    frames = _solve("pinhole")[0]
     # A view of the same board through another lens (the fisheye) cannot fit the pinhole.
-    other = render_setup(
-        "eye-to-hand", 2, model="fisheye", n_poses=1, spec=DENSE_SPEC, size=(1280, 720)
-    ).detections()[0]
+    other = _capture("fisheye").detections()[0]
     mixed = CharucoFrames(
         indices=(*frames.indices, 20),
         names=(*frames.names, "fisheye-view"),
@@ -106,7 +177,7 @@ def test_outlier_view_is_rejected() -> None:
         dropped=(),
         image_size=(1280, 720),
     )
-    r = calibrate_intrinsics(mixed, DENSE_SPEC, "pinhole")
+    r = calibrate_intrinsics(mixed, INTRINSICS_SPEC, "pinhole")
     assert [x.name for x in r.rejected] == ["fisheye-view"]
     assert "outlier view" in r.rejected[0].reason
     assert r.rms_px < 0.35

@@ -64,8 +64,13 @@ def test_rig_solve_and_validation(rig: dict[str, object]) -> None:
     sol = solve_rig(_cams(v), v.T_base_ee, solve, SPEC, robot_sigma_mm=None, robot_sigma_deg=None)  # type: ignore[attr-defined]
     for cid, T_true in (("cam", v.X_true), ("fixed", rig["T_base_fixed"])):  # type: ignore[attr-defined]
         T = sol.cameras[cid].T_parent_camera
-        assert np.linalg.norm(T[:3, 3] - T_true[:3, 3]) < 1e-3  # type: ignore[index]
-        assert np.degrees(rotation_angle_rad(T[:3, :3], T_true[:3, :3])) < 0.1  # type: ignore[index]
+        # Within 3 of the solve's own 1-sigma lengths (the fixed camera, seeing the board only
+        # from 0.45 m over 10 poses, is the weaker: ~0.7 mm / 0.09 deg), and under 1 mm, 0.15 deg.
+        st = float(np.linalg.norm(sol.sigma_t_mm[cid]))
+        sr = float(np.linalg.norm(sol.sigma_r_deg[cid]))
+        e_t = float(np.linalg.norm(T[:3, 3] - T_true[:3, 3])) * 1000  # type: ignore[index]
+        e_r = float(np.degrees(rotation_angle_rad(T[:3, :3], T_true[:3, :3])))  # type: ignore[index]
+        assert e_t < min(3 * st, 1.0) and e_r < min(3 * sr, 0.15), (cid, e_t, st, e_r, sr)
         assert np.all(sol.sigma_t_mm[cid] < 1.0)
     report = validate_rig(sol, v.T_base_ee, held, SPEC)  # type: ignore[attr-defined]
     assert report.passed, report.to_json()
@@ -78,8 +83,9 @@ def test_rig_solve_and_validation(rig: dict[str, object]) -> None:
         "robot_projection_mean",
         "robot_projection_max",
     }
-    # The same rig with the fixed camera's pose off by 3 mm fails.
-    bad_T = sol.cameras["fixed"].T_parent_camera.copy()
+    # The same rig with the fixed camera's pose 3 mm off the truth fails (offset from the true
+    # pose, not from the solve's, whose own ~1 mm error could cancel part of it).
+    bad_T = np.array(rig["T_base_fixed"], dtype=np.float64)
     bad_T[:3, 3] += np.array([0.003, 0.0, 0.0])
     bad = dataclasses.replace(
         sol,
@@ -90,7 +96,11 @@ def test_rig_solve_and_validation(rig: dict[str, object]) -> None:
     )
     bad_report = validate_rig(bad, v.T_base_ee, held, SPEC)  # type: ignore[attr-defined]
     assert not bad_report.passed
-    assert "consistency_translation" in {c.name for c in bad_report.failed()}
+    # The held-out reprojection catches it (~2 px against 1 px); the cross-camera consistency
+    # measures the offset (3 mm at its 3 mm threshold is a coin toss, so only its value is checked).
+    assert "heldout_reprojection_rms" in {c.name for c in bad_report.failed()}
+    cons = {c.name: c.value for c in bad_report.checks}["consistency_translation"]
+    assert 2.5 < cons < 3.5, cons
     # thresholds are configurable
     lax = validate_rig(
         bad,

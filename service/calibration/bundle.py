@@ -161,11 +161,14 @@ def view_residual_jacobians(
     link: Link,
     T_bparent_board: Array,
     obs: ChainObservation,
+    *,
+    robot: bool = True,
 ) -> tuple[Array, Array, Array, Array]:
     """Residuals (2N,) projected - detected and their analytic Jacobians (2N, 6) with respect to
     right perturbations (dt, dr) of the camera pose, the board pose and the robot pose.
 
-    Rows are (u0, v0, u1, v1, ...), as ``view_residual(...).reshape(-1)``.
+    Rows are (u0, v0, u1, v1, ...), as ``view_residual(...).reshape(-1)``. ``robot=False``
+    skips the robot-pose block (returned as zeros).
     """
     Rc, tc = T_cparent_camera[:3, :3], T_cparent_camera[:3, 3]
     Rb, tb = T_bparent_board[:3, :3], T_bparent_board[:3, 3]
@@ -180,27 +183,32 @@ def view_residual_jacobians(
     Jp[bad] = 0.0
     n = p.shape[0]
     RcT = Rc.T
+    J2 = Jp.reshape(2 * n, 3)  # rows d pixel-coordinate / d p_cam
+
+    def rep(v: Array) -> Array:
+        return np.repeat(v, 2, axis=0)  # one point per pixel-coordinate row
+
+    # A row j times [v]_x is j x v: the rotation columns are cross products, no (n, 3, 3) stacks.
     # camera: p = Exp(-dr) Rc^T (q_c - tc - dt)
-    d_cam = np.empty((n, 3, 6))
-    d_cam[:, :, :3] = -RcT
-    d_cam[:, :, 3:] = _skew(p)
+    J_cam = np.empty((2 * n, 6))
+    J_cam[:, :3] = J2 @ -RcT
+    J_cam[:, 3:] = np.cross(J2, rep(p))
     # board: q_b = Rb Exp(dr) obj + tb + dt
     M = RcT @ L[:3, :3]
-    d_board = np.empty((n, 3, 6))
-    d_board[:, :, :3] = M
-    d_board[:, :, 3:] = -((M @ Rb) @ _skew(obs.obj))
+    J_board = np.empty((2 * n, 6))
+    J_board[:, :3] = J2 @ M
+    J_board[:, 3:] = -np.cross(J2 @ (M @ Rb), rep(obs.obj))
     # robot pose P = [R Exp(dr) | t + dt]: L = P (base_ee) or inv(P) (ee_base)
-    d_robot = np.zeros((n, 3, 6))
-    if link == "base_ee":
+    J_robot = np.zeros((2 * n, 6))
+    if robot and link == "base_ee":
         RP = T_base_ee[:3, :3]
-        d_robot[:, :, :3] = RcT
-        d_robot[:, :, 3:] = -((RcT @ RP) @ _skew(q_b))
-    elif link == "ee_base":
+        J_robot[:, :3] = J2 @ RcT
+        J_robot[:, 3:] = -np.cross(J2 @ (RcT @ RP), rep(q_b))
+    elif robot and link == "ee_base":
         RP = T_base_ee[:3, :3]
-        d_robot[:, :, :3] = -RcT @ RP.T
-        d_robot[:, :, 3:] = RcT @ _skew(q_c)
-    out = [(Jp @ d).reshape(2 * n, 6) for d in (d_cam, d_board, d_robot)]
-    return r.reshape(-1), out[0], out[1], out[2]
+        J_robot[:, :3] = J2 @ (-RcT @ RP.T)
+        J_robot[:, 3:] = np.cross(J2 @ RcT, rep(q_c))
+    return r.reshape(-1), J_cam, J_board, J_robot
 
 
 def view_residual(
@@ -328,7 +336,13 @@ class _Problem:
         for i, o in enumerate(self.obs):
             n = self.n_px[i]
             _, Jc, Jb, _ = view_residual_jacobians(
-                self.cameras[o.camera], cams[o.camera], self.poses[o.pose], o.link, board, o
+                self.cameras[o.camera],
+                cams[o.camera],
+                self.poses[o.pose],
+                o.link,
+                board,
+                o,
+                robot=False,
             )
             block = np.zeros((n, self.n))
             if o.camera in col:

@@ -118,7 +118,9 @@ def test_simulated_intrinsics(model: str) -> None:
     The capture follows mrcal's guidance (``calib_sim.intrinsics_poses``): close-ups, tilts of
     30-45 degrees about both axes relative to the line of sight, the board pushed into every
     corner and edge, three distances; every cell of the 8x6 coverage grid sees corners.
-    fx, fy within 0.1 %; rms within 20 % of what the noise implies (dof-corrected). The
+    fx, fy within 0.1 % (seed 1; over seeds 1-5 it held for 14 of 15 model-seeds, rational
+    seed 4 was +0.48 %: its k4-k6 trade against focal length); rms within 20 % of what the noise
+    implies (dof-corrected). The
     principal point is checked against the solver's own 1-sigma (3 sigma: the reported
     uncertainty is honest); the issue's 0.5 px bound is ``test_principal_point_acceptance``.
     """
@@ -142,12 +144,13 @@ def test_simulated_intrinsics(model: str) -> None:
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "information limit, not the solver: with 20 views of a 77-corner board at 0.2 px the "
-        "Cramer-Rao 1-sigma of cx is 0.78 px (pinhole; cx-p2 correlation 0.94), 0.74 px "
-        "(rational), 0.34 px (fisheye), and the solver attains it (errors over seeds 1-3 match "
-        "its reported sigma). A principal-point shift is nearly a rotation of each view; the "
-        "same error dominates the projection difference (0.10-0.44 px rms over the image). "
-        "A 345-corner board halves sigma (pinhole 0.32 px), still short of a reliable 0.5 px."
+        "information limit of the capture, measured: with 20 views of a 77-corner board at "
+        "0.2 px the Cramer-Rao 1-sigma of cx is 0.78 px (pinhole; cx-p2 correlation 0.94), "
+        "0.74 px (rational), 0.34 px (fisheye); OpenCV attains it on synthetic projections "
+        "(rms over 9 draws 0.74 / 0.37 px). A principal-point shift is nearly a rotation of each "
+        "view and it dominates the projection difference (0.10-0.44 px rms over the image, seeds "
+        "1-5). On rendered images the fisheye's cx errors are ~1.6x its sigma (renderer/detector "
+        "corner bias). A 345-corner board halves sigma (pinhole 0.32 px): still short of 0.5 px."
     ),
 )
 @pytest.mark.parametrize("model", MODELS)

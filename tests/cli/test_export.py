@@ -139,10 +139,9 @@ def test_export_writes_every_version_and_points_active(
         assert not [p for p in rig_dir.rglob("*") if p.name.endswith(".tmp")]
 
 
-def test_export_bad_input_exits_2(
-    cli: CliRunner, daemon_cfg: tuple[Daemon, Path], tmp_path: Path
-) -> None:
-    _, cfg = daemon_cfg
+def test_export_bad_input_exits_2(cli: CliRunner, tmp_path: Path, clock: Any) -> None:
+    cfg = _config(tmp_path, f"sqlite:///{tmp_path}/bad.db")
+    build(load_settings(cfg, {}), clock=clock).close()
     r = cli.invoke(
         app, ["export", "--rig", "nope", "--out", str(tmp_path / "o"), "--config", str(cfg)]
     )

@@ -10,6 +10,7 @@ the end every acknowledged write is counted in the database: nothing lost, nothi
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,9 @@ ROUNDS = 2  # per writer: each round = 1 episode (start, frames, states, end) + 
 FRAMES_PER_ROUND = 2
 STATES_PER_BATCH = 50
 RIGS = rh.rig_ids(2)
+#: Robot time of the test's data: now, since retention deletes robot states and detections
+#: whose robot timestamp is older than ``ingest.retention_days`` (rh.T0 is a year back).
+T_BASE = float(int(time.time()))
 
 
 def _states(t0: float, n: int) -> dict[str, Any]:
@@ -79,7 +83,7 @@ def test_8_writers_and_8_readers_see_no_error_and_lose_nothing(db_url: str, tmp_
                 return r
 
             for k in range(ROUNDS):
-                t0 = rh.T0 + 1000.0 * w + 100.0 * k
+                t0 = T_BASE + 1000.0 * w + 100.0 * k
                 eid = f"w{w}-ep{k}"
                 r = send(
                     "POST",

@@ -12,14 +12,10 @@ import io
 import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.figure import Figure
 from numpy.typing import NDArray
 
 from service.calibration.handeye import HandEyeResult
@@ -29,7 +25,22 @@ from service.calibration.intrinsics import (
     coverage_counts,
 )
 
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
+
 Array = NDArray[np.float64]
+
+
+def _pyplot() -> ModuleType:
+    """matplotlib's pyplot on the Agg backend, imported on first use (it costs ~0.4 s of
+    start-up for every process that imports the API, most of which never draw a plot)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
 
 PLOTS = ("per_view_errors", "residual_scatter", "coverage_map", "parameter_uncertainty")
 
@@ -54,14 +65,14 @@ class ReportData:
 def _svg(fig: Figure) -> str:
     buf = io.StringIO()
     fig.savefig(buf, format="svg", bbox_inches="tight")
-    plt.close(fig)
+    _pyplot().close(fig)
     text = buf.getvalue()
     return text[text.find("<svg") :]
 
 
 def _per_view(d: ReportData) -> str:
     n = max(len(d.per_view_rms_px), 1)
-    fig, axes = plt.subplots(n, 1, figsize=(8, 2.6 * n), squeeze=False)
+    fig, axes = _pyplot().subplots(n, 1, figsize=(8, 2.6 * n), squeeze=False)
     good, suspect = d.thresholds_px
     for ax, (cam, (names, rms)) in zip(axes[:, 0], d.per_view_rms_px.items(), strict=False):
         x = np.arange(len(rms))
@@ -81,7 +92,7 @@ def _per_view(d: ReportData) -> str:
 
 def _scatter(d: ReportData) -> str:
     n = max(len(d.residuals_px), 1)
-    fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.6), squeeze=False)
+    fig, axes = _pyplot().subplots(1, n, figsize=(3.6 * n, 3.6), squeeze=False)
     for ax, (cam, r) in zip(axes[0], d.residuals_px.items(), strict=False):
         r = np.asarray(r).reshape(-1, 2)
         ax.scatter(r[:, 0], r[:, 1], s=3, alpha=0.5, color="#264653")
@@ -100,7 +111,7 @@ def _scatter(d: ReportData) -> str:
 
 def _coverage(d: ReportData) -> str:
     n = max(len(d.coverage), 1)
-    fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.0), squeeze=False)
+    fig, axes = _pyplot().subplots(1, n, figsize=(4.2 * n, 3.0), squeeze=False)
     for ax, (cam, counts) in zip(axes[0], d.coverage.items(), strict=False):
         im = ax.imshow(counts, cmap="viridis", interpolation="nearest")
         ax.set_title(f"{cam}: corners per image cell")
@@ -123,7 +134,7 @@ def _coverage(d: ReportData) -> str:
 
 def _uncertainty(d: ReportData) -> str:
     items = list(d.uncertainties.items())
-    fig, ax = plt.subplots(figsize=(8, 0.3 * max(len(items), 3) + 1))
+    fig, ax = _pyplot().subplots(figsize=(8, 0.3 * max(len(items), 3) + 1))
     if items:
         y = np.arange(len(items))
         ax.barh(y, [v for _, (v, _) in items], color="#457b9d")

@@ -114,9 +114,12 @@ def _http_rate(pngs: list[bytes], per_client: int, *, detect: bool) -> dict[str,
         base = f"http://127.0.0.1:{port}/v1/rigs/arm-1/frames"
         refused = [0]
 
+        # made before the clock starts: each loads the CA bundle (~0.2 s of CPU), not ingest
+        https = [httpx.Client(timeout=60) for _ in range(4)]
+
         def client(c: int) -> int:
             ok = 0
-            with httpx.Client(timeout=60) as http:
+            with https[c] as http:
                 for k in range(per_client):
                     meta = f'{{"camera_id": "wrist", "timestamp": {T0 + c * 1000 + k * 0.04}}}'
                     r = http.post(

@@ -3,7 +3,8 @@
 :meth:`Pipeline.accept` is what ``POST /v1/rigs/{rig}/frames`` calls (in a worker thread of the
 server): validate, offer the frame to a collecting recalibration, sample by timestamp, check
 the file is whole (PNG chunk CRCs, JPEG end marker; decoding is the worker's), reserve a queue slot (429 when none is free), write the image to the spool (fsync) and its row,
-and only then answer ``queued``. A pool of detection threads (OpenCV and libapriltag release the
+and only then answer ``queued``; concurrent frames share one directory fsync and one commit
+(:class:`_GroupCommit`). A pool of detection threads (OpenCV and libapriltag release the
 GIL) takes queued frames, detects the fixed tags through the pinned calibration (inside the
 regions where the references put them, for fixed cameras), stores the detections and, for an
 ended episode whose last frame this was, lets :class:`~service.daemon.analysis.EpisodeAnalyzer`
@@ -36,6 +37,7 @@ from service.monitoring.led import LedRegion, led_intensity
 from service.storage import Database
 from service.storage.repos.frames import EpisodeRef
 from service.storage.spool import Spool
+from service.storage.uow import UnitOfWork
 from service.vision.apriltag import DetectorConfig, TagDetection, detect_tags, expected_corners_px
 
 log = logging.getLogger("calwatch.pipeline")
@@ -106,6 +108,112 @@ class _Sampler:
                 self._last[key] = t_s
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class _Row:
+    """An acknowledged-to-be frame's row; its file is written and renamed, its directory not
+    fsynced yet."""
+
+    rig_id: str
+    camera_id: str
+    frame_uid: str
+    episode_id: str | None  # None: the episode recording at ``timestamp``, if any
+    timestamp: float
+    spool_path: str
+    media_type: str
+
+
+class _Pending:
+    __slots__ = ("error", "pk", "row")
+
+    def __init__(self, row: _Row) -> None:
+        self.row = row
+        self.pk: int | None = None
+        self.error: BaseException | None = None
+
+
+class _GroupCommit:
+    """Group commit of frame rows: one directory fsync and one transaction per batch.
+
+    Request threads write and fsync their files concurrently, then call :meth:`commit`. One of
+    them at a time is the committer (leader): it takes every row waiting, fsyncs their
+    directories once each (after every rename, before the commit), inserts the rows in one
+    transaction (each row's episode looked up there, so a frame costs no session of its own)
+    and commits once, then wakes the others, whose rows were in its batch or wait
+    for the next leader. Each caller returns only once its row is committed, or raises its
+    batch's error; a duplicate ``frame_uid`` (IntegrityError) makes the batch commit its rows
+    one by one, so only the duplicate's caller sees it.
+    """
+
+    def __init__(self, db: Database, spool: Spool) -> None:
+        self._db = db
+        self._spool = spool
+        self._cv = threading.Condition()
+        self._waiting: list[_Pending] = []
+        self._leading = False
+
+    def commit(self, row: _Row) -> int:
+        me = _Pending(row)
+        with self._cv:
+            self._waiting.append(me)
+            while me.pk is None and me.error is None:
+                if self._leading:
+                    self._cv.wait()
+                    continue
+                self._leading = True
+                batch, self._waiting = self._waiting, []
+                self._cv.release()
+                try:
+                    self._run(batch)
+                finally:
+                    self._cv.acquire()
+                    self._leading = False
+                    self._cv.notify_all()
+        if me.error is not None:
+            raise me.error
+        assert me.pk is not None
+        return me.pk
+
+    def _run(self, batch: list[_Pending]) -> None:
+        try:
+            self._spool.sync_dirs([p.row.spool_path for p in batch])
+            self._insert(batch)
+        except IntegrityError:
+            for p in batch:
+                try:
+                    self._insert([p])
+                except BaseException as e:  # handed to its caller
+                    p.error = e
+        except BaseException as e:  # handed to every caller of the batch
+            for p in batch:
+                p.error = e
+
+    def _insert(self, batch: list[_Pending]) -> None:
+        with self._db.write() as uow:
+            now = uow.now()
+            done: list[tuple[_Pending, int]] = []
+            for p in batch:
+                r = p.row
+                try:
+                    episode = _episode_of(uow, r.rig_id, r.episode_id, r.timestamp)
+                except NotFound as e:
+                    p.error = e
+                    continue
+                pk = uow.frames.add(
+                    rig_id=r.rig_id,
+                    camera_id=r.camera_id,
+                    frame_uid=r.frame_uid,
+                    episode_pk=episode.pk if episode else None,
+                    timestamp=r.timestamp,
+                    status="queued",
+                    spool_path=r.spool_path,
+                    media_type=r.media_type,
+                    received_at=now,
+                )
+                done.append((p, pk))
+        for p, pk in done:
+            p.pk = pk
+
+
 class Pipeline:
     """The ingest queue and its detection pool; :meth:`start` / :meth:`stop` run it."""
 
@@ -138,6 +246,7 @@ class Pipeline:
         self._threads: list[threading.Thread] = []
         self._rate_s = 0.05  # running mean of seconds per frame, for Retry-After
         self._sampler = _Sampler({})  # filled from the database at start
+        self._commits = _GroupCommit(db, spool)
 
     # -- lifecycle ----------------------------------------------------------------------------
 
@@ -258,23 +367,21 @@ class Pipeline:
             return FrameAck(frame_id=uid, status="sampled_out")
         if gray is None:
             check_integrity(data, head)  # the worker decodes
-        episode = self._episode_of(rig_id, meta)
         self._reserve()
         try:
-            rel = self.spool.write(rig_id, cam.id, data, head.ext)
+            rel = self.spool.write_file(rig_id, cam.id, data, head.ext)
             try:
-                with self.db.write() as uow:
-                    pk = uow.frames.add(
+                pk = self._commits.commit(
+                    _Row(
                         rig_id=rig_id,
                         camera_id=cam.id,
                         frame_uid=uid,
-                        episode_pk=episode.pk if episode else None,
+                        episode_id=meta.episode_id,
                         timestamp=meta.timestamp,
-                        status="queued",
                         spool_path=rel,
                         media_type=head.media_type,
-                        received_at=uow.now(),
                     )
+                )
             except IntegrityError:
                 # the same frame_id arrived twice at once: the other request acknowledged it
                 self.spool.delete(rel)
@@ -292,19 +399,6 @@ class Pipeline:
             self._items.append((pk, keep if len(self._items) < IN_MEMORY_FRAMES else None))
             self._cv.notify()
         return FrameAck(frame_id=uid, status="queued")
-
-    def _episode_of(self, rig_id: str, meta: FrameMeta) -> EpisodeRef | None:
-        with self.db.read() as uow:
-            if meta.episode_id is None:
-                return uow.frames.episode_at(rig_id, meta.timestamp)
-            ep = uow.frames.episode(rig_id, meta.episode_id)
-        if ep is None:
-            raise NotFound(
-                f"rig {rig_id!r} has no episode {meta.episode_id!r}; start it first "
-                f"(POST /v1/rigs/{rig_id}/episodes) or leave episode_id out",
-                details={"rig_id": rig_id, "episode_id": meta.episode_id},
-            )
-        return ep
 
     def _reserve(self) -> None:
         with self._cv:
@@ -468,6 +562,23 @@ class Pipeline:
         return detect_tags(
             gray, model, size_m=sizes, cfg=self.detector, expected_px=expected or None
         )
+
+
+def _episode_of(
+    uow: UnitOfWork, rig_id: str, episode_id: str | None, timestamp: float
+) -> EpisodeRef | None:
+    """The frame's episode: the one named (404 when the rig has none of that id), else the one
+    recording at ``timestamp``, if any."""
+    if episode_id is None:
+        return uow.frames.episode_at(rig_id, timestamp)
+    ep = uow.frames.episode(rig_id, episode_id)
+    if ep is None:
+        raise NotFound(
+            f"rig {rig_id!r} has no episode {episode_id!r}; start it first "
+            f"(POST /v1/rigs/{rig_id}/episodes) or leave episode_id out",
+            details={"rig_id": rig_id, "episode_id": episode_id},
+        )
+    return ep
 
 
 def _fixed_tag_places(

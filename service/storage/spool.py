@@ -2,7 +2,8 @@
 
 A frame goes to ``<root>/<rig>/<camera>/<name>.<ext>`` by writing a temporary file in the same
 directory, ``fsync``-ing it, renaming it into place and ``fsync``-ing the directory; only then
-does the caller insert the frame's row and answer 202. A crash before the row leaves an orphan
+does the caller insert the frame's row and answer 202 (the ingest pipeline groups concurrent
+frames: one directory fsync and one commit for a batch of renamed files). A crash before the row leaves an orphan
 file, which :meth:`Spool.sweep` removes at start; a crash after it leaves a ``queued`` row whose
 file is complete, which the pipeline re-queues. A full disk (ENOSPC, EDQUOT) or less free space
 than ``min_free_bytes`` raises :class:`~service.errors.InsufficientStorage` (507) and leaves no
@@ -48,6 +49,21 @@ class Spool:
 
     def write(self, rig_id: str, camera_id: str, data: bytes, ext: str) -> str:
         """Write ``data`` durably; returns its path relative to the root."""
+        rel = self.write_file(rig_id, camera_id, data, ext)
+        try:
+            self.sync_dirs([rel])
+        except BaseException:
+            self.delete(rel)
+            raise
+        return rel
+
+    def write_file(self, rig_id: str, camera_id: str, data: bytes, ext: str) -> str:
+        """Write ``data`` to a fsynced file renamed into place, WITHOUT the directory's fsync.
+
+        The name is durable only once :meth:`sync_dirs` ran for it: group commit fsyncs each
+        directory once for a batch of files (each rename before that fsync, the fsync before
+        the rows' commit).
+        """
         free = self._free_bytes(self.root)
         if free - len(data) < self.min_free_bytes:
             raise InsufficientStorage(
@@ -70,17 +86,22 @@ class Spool:
             finally:
                 os.close(fd)
             os.replace(tmp, folder / name)
-            _fsync_dir(folder)
         except OSError as e:
             tmp.unlink(missing_ok=True)
             if e.errno in _FULL:
-                raise InsufficientStorage(
-                    f"the spool's disk is full ({os.strerror(e.errno or 0)}); free disk space, "
-                    "then resend the frame",
-                    details={"errno": errno.errorcode.get(e.errno or 0, str(e.errno))},
-                ) from None
+                raise _full(e) from None
             raise
         return f"{rig_id}/{camera_id}/{name}"
+
+    def sync_dirs(self, rels: Iterable[str]) -> None:
+        """fsync, once each, the directories of the files ``rels`` (made by :meth:`write_file`)."""
+        for folder in sorted({self.path(r).parent for r in rels}):
+            try:
+                _fsync_dir(folder)
+            except OSError as e:
+                if e.errno in _FULL:
+                    raise _full(e) from None
+                raise
 
     def path(self, rel: str) -> Path:
         p = (self.root / rel).resolve()
@@ -103,6 +124,14 @@ class Spool:
                 p.unlink(missing_ok=True)
                 removed += 1
         return removed
+
+
+def _full(e: OSError) -> InsufficientStorage:
+    return InsufficientStorage(
+        f"the spool's disk is full ({os.strerror(e.errno or 0)}); free disk space, "
+        "then resend the frame",
+        details={"errno": errno.errorcode.get(e.errno or 0, str(e.errno))},
+    )
 
 
 def _fsync_dir(folder: Path) -> None:

@@ -5,6 +5,9 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 CONFIG ?= config/example.yaml
 ARGS ?=
+# Test processes (pytest-xdist; whole test files per worker so module fixtures render once).
+# JOBS=0 runs the suite in one process.
+JOBS ?= 2
 
 .PHONY: demo test lint serve bench reliability clean
 
@@ -18,7 +21,7 @@ demo: $(STAMP)
 	$(BIN)/calwatch demo $(ARGS)
 
 test: $(STAMP)
-	$(BIN)/python -m pytest -q $(ARGS)
+	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile $(ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check service tests bench migrations

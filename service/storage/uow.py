@@ -14,15 +14,15 @@ from service.storage.records import VersionRecord
 from service.storage.repos.alerts import AlertRepository
 from service.storage.repos.calibrations import CalibrationRepository
 from service.storage.repos.detections import DetectionRepository
+from service.storage.repos.episodes import EpisodeRepository
 from service.storage.repos.frames import FrameRepository
+from service.storage.repos.jobs import JobRepository
 from service.storage.repos.metrics import MetricRepository
 from service.storage.repos.observability import ObservabilityReader
-from service.storage.repos.robot_states import RobotStateRepository
-from service.storage.repos.status import StatusRepository
-from service.storage.repos.episodes import EpisodeRepository
-from service.storage.repos.jobs import JobRepository
 from service.storage.repos.recalibrations import RecalibrationRepository
 from service.storage.repos.rigs import RigRepository
+from service.storage.repos.robot_states import RobotStateRepository
+from service.storage.repos.status import StatusRepository
 
 
 class UnitOfWork:

@@ -8,32 +8,14 @@ import numpy as np
 
 from service.calibration.model import CameraCalibration
 from service.config import RigConfig, load_settings, nominal_cameras
-from service.storage import CameraRecord, Database, RigRecord
+from service.daemon import rig_record
+from service.storage import Database
 
 EXAMPLE = Path(__file__).resolve().parents[2] / "config" / "example.yaml"
 
 
 def example_rig() -> RigConfig:
     return load_settings(EXAMPLE, {}).rigs[0]
-
-
-def rig_record(rig: RigConfig) -> RigRecord:
-    return RigRecord(
-        id=rig.id,
-        robot_adapter=rig.robot.adapter,
-        cameras=tuple(
-            CameraRecord(
-                camera_id=c.id,
-                serial=c.serial,
-                role=c.role,
-                parent=c.parent_frame,
-                width=c.width,
-                height=c.height,
-                model=c.model,
-            )
-            for c in rig.cameras
-        ),
-    )
 
 
 def seed(db: Database) -> RigConfig:

@@ -117,17 +117,19 @@ def _run(
 
     _check_rig(config, rig)
     console = Console(stderr=True)
-    path = "recalibrations" if kind == "recalibration" else "validations"
     try:
         with _client(url) as cw:
-            started = cw._json("POST", f"/rigs/{rig}/{path}", json={"reason": reason})
-            run_id = started["run_id"]
+            if kind == "recalibration":
+                start, get = cw.start_recalibration, cw.get_recalibration
+            else:
+                start, get = cw.start_validation, cw.get_validation
+            run_id = start(rig, reason)
             console.print(f"{kind} run {run_id} of {rig} started")
             if not watch:
-                print(json.dumps(started) if as_json else run_id)
+                print(json.dumps(get(rig, run_id)) if as_json else run_id)
                 return
             run = follow(
-                lambda: cw._json("GET", f"/rigs/{rig}/{path}/{run_id}"),
+                lambda: get(rig, run_id),
                 console=console,
                 bar=not as_json,
             )

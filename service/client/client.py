@@ -220,6 +220,16 @@ class CalwatchClient:
         """A recalibration run: state, progress, result version, validation, error."""
         return self._json("GET", f"/rigs/{_seg(rig)}/recalibrations/{_seg(str(run_id))}")
 
+    def start_validation(self, rig: str, reason: str) -> str:
+        """Start a validation-only run of the active version; returns its run id."""
+        path = f"/rigs/{_seg(rig)}/validations"
+        body = self._json("POST", path, json={"reason": reason})
+        return str(_field(body, "run_id", f"POST {path}"))
+
+    def get_validation(self, rig: str, run_id: str) -> dict[str, Any]:
+        """A validation run: state, progress, report, error."""
+        return self._json("GET", f"/rigs/{_seg(rig)}/validations/{_seg(str(run_id))}")
+
     # -- lifetime -----------------------------------------------------------------------------
 
     def close(self) -> None:

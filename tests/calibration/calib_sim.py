@@ -26,14 +26,18 @@ SPEC: CharucoSpec = TABLETOP_BOARD
 WIDTH, HEIGHT = 640, 360
 
 
-#: A large board for the intrinsics captures: 12x8 squares of 45 mm (54 x 36 cm), 77 inner
-#: corners, 4x4 markers so their cells stay >= 4 px wide at the far views (1.2 m at 914 px).
+#: The intrinsics board: 36x20 squares of 20 mm (72 x 40 cm, fits A1), 665 inner corners, 4x4
+#: markers (360 of DICT_4X4_1000) of 15 mm. Small squares so that a close view fills the image
+#: with corners (~370 per view at squares of 20-60 px) while showing at least half the board,
+#: which the detection keeps (``MIN_CORNER_FRACTION``). Chosen from a Cramer-Rao sweep of 12x8 to
+#: 40x24 boards (``bench/bench_intrinsics_design`` compares it with the old 12x8 capture): the
+#: densest whose 20 views all place at a 30 degree tilt with squares >= 20 px.
 INTRINSICS_SPEC = CharucoSpec(
-    squares_x=12,
-    squares_y=8,
-    square_length_m=0.045,
-    marker_length_m=0.034,
-    dictionary="DICT_4X4_100",
+    squares_x=36,
+    squares_y=20,
+    square_length_m=0.020,
+    marker_length_m=0.015,
+    dictionary="DICT_4X4_1000",
 )
 
 #: A denser board: 12x8 squares of 25 mm, 77 inner corners.
@@ -224,18 +228,67 @@ def render_setup(
     )
 
 
-def _fits(cam: CameraModel, pts_c: Array, margin_px: float) -> bool:
-    if np.any(pts_c[:, 2] <= 1e-6):
-        return False
-    px = cam.project(pts_c)
-    if not np.all(np.isfinite(px)):
-        return False
-    W, H = cam.width, cam.height
-    return bool(
-        np.all(px >= margin_px)
-        and np.all(px[:, 0] <= W - 1 - margin_px)
-        and np.all(px[:, 1] <= H - 1 - margin_px)
+def detectable_corners(
+    cam: CameraModel, spec: CharucoSpec, T_camera_board: Array, *, min_square_px: float = 20.0
+) -> NDArray[np.bool_]:
+    """(N,) which board corners a detector can find in a view: in front of the camera, at least
+    one local square side inside the image (the markers beside a corner must be whole), and every
+    neighbouring square side at least ``min_square_px`` long (4x4 markers of 0.75 squares stop
+    decoding below ~20 px). Measured on renders of ``INTRINSICS_SPEC``: the detector finds
+    0.94-1.05 times this count per view."""
+    obj = spec.corners_board()
+    R, t = T_camera_board[:3, :3], T_camera_board[:3, 3]
+    pc = obj @ R.T + t
+    if np.any(pc[:, 2] <= 1e-3):
+        return np.zeros(len(obj), dtype=bool)
+    s = spec.square_length_m
+    steps = np.array(
+        [[0.0, 0.0, 0.0], [s, 0.0, 0.0], [-s, 0.0, 0.0], [0.0, s, 0.0], [0.0, -s, 0.0]]
     )
+    n = len(obj)
+    allpx = cam.project((obj[None, :, :] + steps[:, None, :]).reshape(-1, 3) @ R.T + t)
+    allpx = allpx.reshape(5, n, 2)
+    px = allpx[0]
+    side = np.min(np.linalg.norm(allpx[1:] - px[None], axis=2), axis=0)
+    side = np.nan_to_num(side, nan=0.0)
+    W, H = cam.width, cam.height
+    ok = np.all(np.isfinite(px), axis=1) & (side >= min_square_px)
+    px = np.nan_to_num(px, nan=-1e9)
+    ok &= (px[:, 0] >= side) & (px[:, 0] <= W - 1 - side)
+    ok &= (px[:, 1] >= side) & (px[:, 1] <= H - 1 - side)
+    return np.asarray(ok)
+
+
+def _place(
+    cam: CameraModel,
+    spec: CharucoSpec,
+    R_board: Array,
+    aim: tuple[int, int],
+    reach: float,
+    distances: Array,
+    need: float,
+    min_square_px: float,
+) -> Array | None:
+    """The closest pose with the board's rotation ``R_board`` relative to the line of sight
+    through the aim point (``reach`` of the way from the centre to ``aim``, nearer the centre if
+    need be) that shows ``need`` detectable corners; None if none does."""
+    w_m, h_m = spec.size_m()
+    centre_b = np.array([w_m / 2, h_m / 2, 0.0])
+    W, H = cam.width, cam.height
+    for k in np.linspace(1.0, 0.0, 6):
+        u = W / 2 + k * reach * aim[0] * W / 2
+        v = H / 2 + k * reach * aim[1] * H / 2
+        ray = np.append(cam.normalize(np.array([[u, v]]))[0], 1.0)
+        ray /= np.linalg.norm(ray)
+        axis = np.cross([0.0, 0.0, 1.0], ray)
+        s_ang = float(np.linalg.norm(axis))
+        R_ray = rvec_to_R(axis / s_ang * np.arcsin(min(s_ang, 1.0))) if s_ang > 1e-12 else np.eye(3)
+        R = R_ray @ R_board
+        for d in distances:
+            T = make_T(R, ray * d - R @ centre_b)
+            if detectable_corners(cam, spec, T, min_square_px=min_square_px).sum() >= need:
+                return T
+    return None
 
 
 def intrinsics_poses(
@@ -243,69 +296,88 @@ def intrinsics_poses(
     rng: np.random.Generator,
     *,
     spec: CharucoSpec,
-    margin_px: float = 6.0,
-    fractions: tuple[float, float, float] = (0.8, 0.6, 0.45),
-    tilts_deg: tuple[float, float, float] = (45.0, 35.0, 30.0),
+    n_views: int = 20,
+    tilt_deg: float = 30.0,
+    min_fraction: float = 0.58,
+    min_square_px: float = 20.0,
+    reach: float = 1.0,
 ) -> list[Array]:
-    """20 poses T_camera_board for an intrinsics capture, after mrcal's and the seeds' advice.
+    """``n_views`` poses T_camera_board for an intrinsics capture: the board close enough to fill
+    the image with corners.
 
-    Three distances (the board spanning about 80 %, 60 % and 45 % of the image width), tilts of
-    30-45 degrees about both image axes (and diagonals), and aim points that push the board into
-    the image's corners and edges as far as it fits whole, plus the centre:
-    close-ups, 6: centre, tilted left/right/up/down and about both diagonals;
-    middle, 9: the four corners, the four edge midpoints, the centre;
-    far, 5: the four corners and the centre.
-    Tilts are relative to the line of sight to the board's centre. Each view adds a random roll
-    of up to 20 degrees and jitters its tilt by a few degrees.
+    Each view is as close as it can be while ``min_fraction`` of the board's corners stay
+    detectable (``detectable_corners``: inside the image, squares >= ``min_square_px``), so the
+    board overfills the frame and its corners reach every image edge and corner. The board's
+    centre is aimed at the image centre, the four corners and the four edge midpoints in turn
+    (``reach`` of the way there; less if the view does not fit), and the board is tilted by
+    ``tilt_deg`` (+-3; 5 degrees less at a time if the view does not fit) relative to the line
+    of sight, with a roll of up to 20 degrees: the first view at each corner and edge recedes
+    toward it (its far side's small squares reach into the image's corner), the others turn
+    about eight directions 45 degrees apart (+-10). Why (``bench/bench_intrinsics_design``): a
+    principal-point shift is nearly a rotation of each view; only the perspective within a
+    view tells them apart, and a view spanning the whole image at a tilt carries the most of it.
+    Against whole-board views at 45-80 % of the width (mrcal-style) this lowers the
+    Cramer-Rao 1-sigma of cx from 0.7 to 0.11 px (pinhole, rational) and 0.33 to 0.05 px
+    (fisheye).
     """
-    obj = spec.corners_board()
-    w_m, h_m = spec.size_m()
-    centre_b = np.array([w_m / 2, h_m / 2, 0.0])
-    outline = np.array([[0, 0, 0], [w_m, 0, 0], [w_m, h_m, 0], [0, h_m, 0.0]])
-    pts_b = np.vstack([obj, outline])
-    W, H = cam.width, cam.height
-    diag = np.sqrt(0.5)
-    axes = [(0, 1), (0, -1), (1, 0), (-1, 0), (diag, diag), (diag, -diag), (-diag, diag)]
-    corners = [(-1, -1), (1, -1), (1, 1), (-1, 1)]
-    edges = [(0, -1), (1, 0), (0, 1), (-1, 0)]
-    plan: list[tuple[float, tuple[float, float], tuple[float, float], float]] = []
-    # (width fraction, aim direction in [-1, 1]^2, tilt axis, tilt deg)
-    for k, ax in enumerate([(0.0, 0.0), *axes[:5]]):
-        plan.append((fractions[0], (0.0, 0.0), ax if k else axes[5], tilts_deg[0]))
-    for k, aim in enumerate([*corners, *edges, (0.0, 0.0)]):
-        plan.append((fractions[1], aim, axes[k % 7], tilts_deg[1]))
-    for k, aim in enumerate([*corners, (0.0, 0.0)]):
-        plan.append((fractions[2], aim, axes[(k + 3) % 7], tilts_deg[2]))
+    w_m, _ = spec.size_m()
+    W = cam.width
+    aims = [(0, 0), (-1, -1), (1, -1), (1, 1), (-1, 1), (0, -1), (1, 0), (0, 1), (-1, 0)]
+    # distances from well inside "board as wide as the image" to well beyond it
+    distances = cam.fx * w_m / W * np.geomspace(0.4, 2.5, 40)
+    need = min_fraction * spec.n_corners
     out: list[Array] = []
-    for frac, aim, ax, tilt_deg in plan:
-        d = cam.fx * w_m / (frac * W)
-        a = np.array(ax, dtype=np.float64)
-        a /= np.linalg.norm(a)
-        tilt = np.radians(tilt_deg + rng.uniform(-3.0, 3.0))
-        roll = np.radians(rng.uniform(-20.0, 20.0))
-        R_tilt = rvec_to_R(tilt * np.array([a[0], a[1], 0.0])) @ rvec_to_R([0.0, 0.0, roll])
+    for i in range(n_views):
+        aim = aims[i % len(aims)]
+        if i < len(aims) and aim != (0, 0):
+            # the first pass at each corner and edge recedes toward it, so that the far side's
+            # small squares reach into the image's corner (a close side's large squares keep
+            # their corners a square's width from the rim)
+            direction = np.arctan2(-aim[0], aim[1]) + np.radians(rng.uniform(-10.0, 10.0))
+        else:
+            direction = np.radians(45.0 * (i % 8) + rng.uniform(-10.0, 10.0))
+        axis_t = np.array([np.cos(direction), np.sin(direction), 0.0])
+        roll = rvec_to_R([0.0, 0.0, np.radians(rng.uniform(-20.0, 20.0))])
+        tilt0 = tilt_deg + rng.uniform(-3.0, 3.0)
         placed = None
-        for t in np.linspace(1.0, 0.0, 41):
-            u = W / 2 + t * aim[0] * W / 2
-            v = H / 2 + t * aim[1] * H / 2
-            ray = np.append(cam.normalize(np.array([[u, v]]))[0], 1.0)
-            ray /= np.linalg.norm(ray)
-            # tilt relative to the line of sight: a board at a wide lens's rim that faced the
-            # optical axis would be seen edge-on
-            axis = np.cross([0.0, 0.0, 1.0], ray)
-            s_ang = float(np.linalg.norm(axis))
-            R_ray = (
-                rvec_to_R(axis / s_ang * np.arcsin(min(s_ang, 1.0))) if s_ang > 1e-12 else np.eye(3)
-            )
-            R = R_ray @ R_tilt
-            for dd in d * np.array([1.0, 1.1, 1.2, 1.35, 1.5, 1.7]):
-                T = make_T(R, ray * dd - R @ centre_b)
-                if _fits(cam, pts_b @ R.T + T[:3, 3], margin_px):
-                    placed = T
-                    break
+        for tilt in np.radians(np.arange(tilt0, -0.1, -5.0)):
+            R_board = rvec_to_R(tilt * axis_t) @ roll
+            placed = _place(cam, spec, R_board, aim, reach, distances, need, min_square_px)
             if placed is not None:
                 break
         if placed is None:
-            raise ValueError(f"no placement for width fraction {frac}, aim {aim}, tilt {ax}")
+            raise ValueError(f"no placement for view {i} (aim {aim})")
         out.append(placed)
     return out
+
+
+def intrinsics_capture_poses(seed: int, model: str, size: tuple[int, int]) -> list[Array]:
+    """The T_camera_board of ``render_setup("eye-to-hand", seed, model=model, size=size,
+    spec=INTRINSICS_SPEC, intrinsics_capture=True)``, without rendering (same random draws)."""
+    rng = np.random.default_rng([seed, 4])
+    random_X(rng)
+    return intrinsics_poses(camera_model(model, size), rng, spec=INTRINSICS_SPEC)
+
+
+def synthetic_intrinsics_detections(
+    seed: int, model: str, size: tuple[int, int], noise_px: float
+) -> tuple[list[CharucoDetection], CameraModel]:
+    """The detectable corners (``detectable_corners``) of ``intrinsics_capture_poses`` projected
+    through the true camera, plus iid Gaussian noise of ``noise_px`` per axis: the capture without
+    the renderer and detector (for Cramer-Rao and many-seed checks)."""
+    cam = camera_model(model, size)
+    obj = INTRINSICS_SPEC.corners_board()
+    rng = np.random.default_rng([seed, 98])
+    dets = []
+    for T in intrinsics_capture_poses(seed, model, size):
+        ok = detectable_corners(cam, INTRINSICS_SPEC, T)
+        px = cam.project(obj[ok] @ T[:3, :3].T + T[:3, 3])
+        dets.append(
+            CharucoDetection(
+                ids=np.flatnonzero(ok).astype(np.int32),
+                corners_px=px + rng.normal(size=px.shape) * noise_px,
+                n_markers=0,
+                image_size=size,
+            )
+        )
+    return dets, cam

@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from calib_sim import INTRINSICS_SPEC, Views, render_setup
+from calib_sim import INTRINSICS_SPEC, Views, render_setup, synthetic_intrinsics_detections
 
 from service.calibration.intrinsics import IntrinsicsResult, NotEnoughViews, calibrate_intrinsics
 from service.vision.camera import CameraModel
@@ -106,30 +106,55 @@ def _drop_captures() -> Iterator[None]:
     yield
     _CAPTURES.clear()
     _SOLVES.clear()
+    _SYNTHETIC.clear()
 
 
 MODELS = ["pinhole", "rational", "fisheye"]
 
 
+def _acceptance_errors(true_cam: CameraModel, r: IntrinsicsResult) -> dict[str, float]:
+    """The quantities acceptance 1 bounds: |d cx|, |d cy| px, |fx, fy ratio - 1|, and the rms
+    over a 20 px grid covering the FULL image (corners included) of the estimated lens's
+    projection of the true rays, up to the rotation the extrinsics absorb."""
+    est = r.camera
+    d = _projection_difference_px(true_cam, est, _image_grid(true_cam))
+    return {
+        "cx": abs(est.cx - true_cam.cx),
+        "cy": abs(est.cy - true_cam.cy),
+        "fx": abs(est.fx / true_cam.fx - 1),
+        "fy": abs(est.fy / true_cam.fy - 1),
+        "projection": float(np.sqrt(np.mean(d**2))),
+    }
+
+
+def _assert_acceptance(e: dict[str, float], *, projection: bool = True) -> None:
+    """Issue 4 acceptance 1 at its exact bounds: cx, cy within 0.5 px, fx, fy within 0.1 %,
+    projection within 0.1 px rms over the image."""
+    assert e["cx"] < 0.5 and e["cy"] < 0.5, e
+    assert e["fx"] < 1e-3 and e["fy"] < 1e-3, e
+    if projection:
+        assert e["projection"] < 0.1, e
+
+
 @pytest.mark.parametrize("model", MODELS)
 def test_simulated_intrinsics(model: str) -> None:
-    """Issue 4 acceptance 1, the parts that hold: 20 views of 1280x720, 0.2 px corner noise.
+    """Issue 4 acceptance 1 on rendered images: 20 views of 1280x720, 0.2 px corner noise.
 
-    The capture follows mrcal's guidance (``calib_sim.intrinsics_poses``): close-ups, tilts of
-    30-45 degrees about both axes relative to the line of sight, the board pushed into every
-    corner and edge, three distances; every cell of the 8x6 coverage grid sees corners.
-    fx, fy within 0.1 % (seed 1; over seeds 1-5 it held for 14 of 15 model-seeds, rational
-    seed 4 was +0.48 %: its k4-k6 trade against focal length); rms within 20 % of what the noise
-    implies (dof-corrected). The
-    principal point is checked against the solver's own 1-sigma (3 sigma: the reported
-    uncertainty is honest); the issue's 0.5 px bound is ``test_principal_point_acceptance``.
+    The capture (``calib_sim.intrinsics_poses``, board ``INTRINSICS_SPEC``): a 36x20-square
+    board close enough to fill the image, at least 58 % of its corners detectable per view, tilted
+    ~30 degrees about eight directions, aimed at the centre, corners and edges.
+    Bounds: cx, cy within 0.5 px, fx, fy within 0.1 %, the projection within 0.1 px rms over the
+    full image (measured at this seed: 0.024 / 0.062 / 0.038 px; over seeds 1-5 it does not
+    always hold for the pinhole and rational, ``test_projection_over_full_image_all_seeds``); rms
+    within 20 % of what the noise implies (dof-corrected); the principal point also within 3 of
+    the solver's own 1-sigma.
     """
     frames, true_cam, err, r = _solve(model)
     assert len(frames.detections) == 20
+    assert min(d.n_corners for d in frames.detections) >= INTRINSICS_SPEC.n_corners / 2
     est = r.camera
     assert not r.rejected
-    assert abs(est.fx / true_cam.fx - 1) < 1e-3
-    assert abs(est.fy / true_cam.fy - 1) < 1e-3
+    _assert_acceptance(_acceptance_errors(true_cam, r))
     assert abs(est.cx - true_cam.cx) < 3 * r.std_devs["cx"]
     assert abs(est.cy - true_cam.cy) < 3 * r.std_devs["cy"]
     P = len(r.std_devs) + 6 * len(r.names)
@@ -141,32 +166,59 @@ def test_simulated_intrinsics(model: str) -> None:
     assert doc["coverage"]["fraction"] == 1.0
 
 
+SYNTHETIC_SEEDS = (1, 2, 3, 4, 5)
+_SYNTHETIC: dict[tuple[str, int], tuple[CameraModel, IntrinsicsResult]] = {}
+
+
+def _synthetic(model: str, seed: int) -> tuple[CameraModel, IntrinsicsResult]:
+    """The capture of ``seed`` without the renderer: the detectable corners' true projections plus
+    0.2 px noise, calibrated (cached for this module)."""
+    if (model, seed) not in _SYNTHETIC:
+        dets, cam = synthetic_intrinsics_detections(seed, model, (1280, 720), NOISE_PX)
+        frames = CharucoFrames(
+            indices=tuple(range(len(dets))),
+            names=tuple(f"v{i}" for i in range(len(dets))),
+            detections=tuple(dets),
+            dropped=(),
+            image_size=(1280, 720),
+        )
+        r = calibrate_intrinsics(frames, INTRINSICS_SPEC, model)  # type: ignore[arg-type]
+        _SYNTHETIC[(model, seed)] = (cam, r)
+    return _SYNTHETIC[(model, seed)]
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_acceptance_over_seeds(model: str) -> None:
+    """Acceptance 1's cx, cy (0.5 px) and fx, fy (0.1 %) bounds on five captures (seeds 1-5,
+    true projections plus 0.2 px noise), and the fisheye's projection (0.1 px over the image).
+
+    Measured (1-sigma of cx, cy about 0.12, 0.09 px pinhole and rational, 0.05, 0.03 fisheye):
+    largest |d cx| 0.14 / 0.20 / 0.09 px, |d fx| 0.033 / 0.015 / 0.013 %. The pinhole's and
+    rational's projections are ``test_projection_over_full_image_all_seeds``.
+    """
+    for seed in SYNTHETIC_SEEDS:
+        cam, r = _synthetic(model, seed)
+        assert not r.rejected
+        _assert_acceptance(_acceptance_errors(cam, r), projection=model == "fisheye")
+
+
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "information limit of the capture, measured: with 20 views of a 77-corner board at "
-        "0.2 px the Cramer-Rao 1-sigma of cx is 0.78 px (pinhole; cx-p2 correlation 0.94), "
-        "0.74 px (rational), 0.34 px (fisheye); OpenCV attains it on synthetic projections "
-        "(rms over 9 draws 0.74 / 0.37 px). A principal-point shift is nearly a rotation of each "
-        "view and it dominates the projection difference (0.10-0.44 px rms over the image, seeds "
-        "1-5). On rendered images the fisheye's cx errors are ~1.6x its sigma (renderer/detector "
-        "corner bias). A 345-corner board halves sigma (pinhole 0.32 px): still short of 0.5 px."
+        "measured on seeds 1-5 (true projections + 0.2 px): the pinhole's projection over the full "
+        "image is 0.013-0.058 px rms on four seeds and 0.112 px on seed 5 (fx -0.033 %, ~3.5 of its "
+        "1-sigma 0.0093 %); the rational's is 0.07-0.09 px on two seeds and 0.22-12 px on three: "
+        "its 8-coefficient ratio is nearly degenerate and extrapolates wildly into the last ~5 % "
+        "of the radius, which no ChArUco corner reaches (a corner needs both neighbouring markers "
+        "whole, so none lies within a square of the rim). The rendered seed 1 is 0.024 / 0.062 px "
+        "(the rational's worst grid point there is 1.4 px off)."
     ),
 )
-@pytest.mark.parametrize("model", MODELS)
-def test_principal_point_acceptance(model: str) -> None:
-    """Issue 4 acceptance 1, principal point and projection, at the issue's exact bounds.
-
-    cx, cy within 0.5 px; the estimated lens reproduces the true projection within 0.1 px rms
-    over a 20 px grid covering the FULL image (corners included), up to the rotation of the
-    camera frame that the extrinsics absorb (``_projection_difference_px``).
-    """
-    _, true_cam, _, r = _solve(model)
-    est = r.camera
-    assert abs(est.cx - true_cam.cx) < 0.5
-    assert abs(est.cy - true_cam.cy) < 0.5
-    d = _projection_difference_px(true_cam, est, _image_grid(true_cam))
-    assert np.sqrt(np.mean(d**2)) < 0.1, f"projection rms {np.sqrt(np.mean(d**2)):.3f} px"
+@pytest.mark.parametrize("model", ["pinhole", "rational"])
+def test_projection_over_full_image_all_seeds(model: str) -> None:
+    """Acceptance 1's projection bound (0.1 px rms over the full image) on seeds 1-5."""
+    worst = max(_acceptance_errors(*_synthetic(model, s))["projection"] for s in SYNTHETIC_SEEDS)
+    assert worst < 0.1, f"worst projection rms {worst:.3f} px"
 
 
 def test_outlier_view_is_rejected() -> None:

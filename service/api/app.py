@@ -41,6 +41,10 @@ def create_app(*, settings: Settings, db: Database) -> FastAPI:
     app.state.ctx = ApiContext(db=db, settings=settings, head_revision=head_revision())
     app.state.authenticator = Authenticator(settings.auth.tokens)
     errors.install(app)
+    # The ingest routes first: a request is matched against the routes in order, and frames
+    # arrive at hundreds a second (no path of another route overlaps theirs).
+    app.include_router(frames.router)
+    app.include_router(robot_states.router)
     app.include_router(health.router)
     app.include_router(metrics_routes.router(public=settings.metrics.public))
     app.include_router(pages.router)
@@ -49,8 +53,6 @@ def create_app(*, settings: Settings, db: Database) -> FastAPI:
     app.include_router(episodes.router)
     app.include_router(gate_routes.router)
     app.include_router(alert_routes.router)
-    app.include_router(frames.router)
-    app.include_router(robot_states.router)
     app.include_router(drift.router)
     app.include_router(reports.router)
     app.include_router(intrinsics.router)

@@ -51,7 +51,7 @@ class Requires:
     def __init__(self, role: Role) -> None:
         self.role: Role = role
 
-    def __call__(
+    async def __call__(
         self,
         request: Request,
         credentials: HTTPAuthorizationCredentials | None = Depends(_bearer),

@@ -23,13 +23,13 @@ class ApiContext:
     head_revision: str
 
 
-def get_ctx(request: Request) -> ApiContext:
+async def get_ctx(request: Request) -> ApiContext:
     ctx: ApiContext = request.app.state.ctx
     return ctx
 
 
-def rig_path(rig: Annotated[str, Path(description="rig id")]) -> str:
-    """The rig id of the path (an id that cannot exist is simply not found)."""
+def check_rig_id(rig: str) -> str:
+    """``rig`` if it is a well-formed rig id; an id that cannot exist is simply not found."""
     if not ID_PATTERN.match(rig):
         raise NotFound(
             f"no rig {rig!r}; rig ids match {ID_PATTERN.pattern}", details={"rig_id": rig}
@@ -37,7 +37,16 @@ def rig_path(rig: Annotated[str, Path(description="rig id")]) -> str:
     return rig
 
 
-def episode_path(episode: Annotated[str, Path(description="episode id")]) -> str:
+# The dependencies are ``async``: they do no I/O, and FastAPI runs a plain ``def`` dependency
+# in the thread pool, a thread hop per dependency per request (measured on frame ingest).
+
+
+async def rig_path(rig: Annotated[str, Path(description="rig id")]) -> str:
+    """The rig id of the path (an id that cannot exist is simply not found)."""
+    return check_rig_id(rig)
+
+
+async def episode_path(episode: Annotated[str, Path(description="episode id")]) -> str:
     if not _EPISODE.match(episode):
         raise NotFound(f"no episode {episode!r}", details={"episode_id": episode})
     return episode

@@ -14,7 +14,7 @@ from fastapi import APIRouter, Depends, Path, Query
 from service.alerts.events import Links
 from service.alerts.rules import AlertState
 from service.api.auth import Principal, Requires, role
-from service.api.context import Ctx, rig_path
+from service.api.context import Ctx, check_rig_id
 from service.storage.repos.alerts import AlertRecord
 
 router = APIRouter(prefix="/v1/alerts", tags=["alerts"])
@@ -57,7 +57,7 @@ def list_alerts(
     """Alerts newest first, optionally only ``firing`` or ``resolved`` ones of one rig."""
     with ctx.db.read() as uow:
         if rig is not None:
-            uow.rigs.require(rig_path(rig))
+            uow.rigs.require(check_rig_id(rig))
         records = uow.alerts.list_by(
             state=None if state is None else AlertState(state),
             rig_id=rig,

@@ -88,15 +88,16 @@ def check_integrity(data: bytes, head: ImageHeader) -> None:
     """
     if head.media_type == "image/png":
         i, n = len(_PNG), len(data)
+        view = memoryview(data)  # slices of it are not copies
         while True:
             if i + 12 > n:
                 raise InvalidImage("the PNG is truncated (no IEND chunk); send the whole file")
-            (length,) = struct.unpack(">I", data[i : i + 4])
+            (length,) = struct.unpack_from(">I", data, i)
             end = i + 12 + length
             if end > n:
                 raise InvalidImage("the PNG is truncated or corrupt (a chunk runs past the end)")
-            (crc,) = struct.unpack(">I", data[end - 4 : end])
-            if zlib.crc32(data[i + 4 : end - 4]) != crc:
+            (crc,) = struct.unpack_from(">I", data, end - 4)
+            if zlib.crc32(view[i + 4 : end - 4]) != crc:
                 raise InvalidImage(
                     "the PNG is corrupt (a chunk's CRC does not match); send the file unaltered"
                 )

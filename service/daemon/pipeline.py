@@ -21,6 +21,7 @@ import time
 import uuid
 from collections import deque
 from dataclasses import dataclass
+from datetime import UTC, datetime
 from typing import Any, Protocol
 
 import numpy as np
@@ -35,9 +36,8 @@ from service.daemon.metrics import DETECTION_SECONDS
 from service.errors import BadInput, CalwatchError, NotFound, QueueFull, Unavailable
 from service.monitoring.led import LedRegion, led_intensity
 from service.storage import Database
-from service.storage.repos.frames import EpisodeRef
+from service.storage.repos.frames import EpisodeRef, FrameIndex
 from service.storage.spool import Spool
-from service.storage.uow import UnitOfWork
 from service.vision.apriltag import DetectorConfig, TagDetection, detect_tags, expected_corners_px
 
 log = logging.getLogger("calwatch.pipeline")
@@ -100,6 +100,12 @@ class _Sampler:
             last = self._last.get(key)
         period = 1.0 / hz
         return last is None or t_s < last - period or t_s - last >= 0.9 * period
+
+    def not_after_last(self, key: tuple[str, str], t_s: float) -> bool:
+        """Whether ``t_s`` is not later than the last kept timestamp (or none was kept)."""
+        with self._lock:
+            last = self._last.get(key)
+        return last is None or t_s <= last
 
     def kept(self, key: tuple[str, str], t_s: float) -> None:
         with self._lock:
@@ -188,29 +194,42 @@ class _GroupCommit:
                 p.error = e
 
     def _insert(self, batch: list[_Pending]) -> None:
-        with self._db.write() as uow:
-            now = uow.now()
-            done: list[tuple[_Pending, int]] = []
+        with self._db.connection(write=True) as conn:
+            index = FrameIndex(conn)
+            now = datetime.fromtimestamp(self._db.clock(), UTC)
+            named: dict[tuple[str, str], EpisodeRef | None] = {}  # one lookup per episode id
+            kept: list[_Pending] = []
+            rows: list[dict[str, object]] = []
             for p in batch:
                 r = p.row
                 try:
-                    episode = _episode_of(uow, r.rig_id, r.episode_id, r.timestamp)
+                    if r.episode_id is not None:
+                        key = (r.rig_id, r.episode_id)
+                        if key not in named:
+                            named[key] = _episode_of(index, r.rig_id, r.episode_id, r.timestamp)
+                        episode = named[key]
+                    else:
+                        episode = _episode_of(index, r.rig_id, None, r.timestamp)
                 except NotFound as e:
                     p.error = e
                     continue
-                pk = uow.frames.add(
-                    rig_id=r.rig_id,
-                    camera_id=r.camera_id,
-                    frame_uid=r.frame_uid,
-                    episode_pk=episode.pk if episode else None,
-                    timestamp=r.timestamp,
-                    status="queued",
-                    spool_path=r.spool_path,
-                    media_type=r.media_type,
-                    received_at=now,
+                kept.append(p)
+                rows.append(
+                    {
+                        "rig_id": r.rig_id,
+                        "camera_id": r.camera_id,
+                        "frame_uid": r.frame_uid,
+                        "episode_pk": episode.pk if episode else None,
+                        "timestamp": r.timestamp,
+                        "status": "queued",
+                        "spool_path": r.spool_path,
+                        "media_type": r.media_type,
+                        "purpose": "monitor",
+                        "received_at": now,
+                    }
                 )
-                done.append((p, pk))
-        for p, pk in done:
+            pks = index.add_many(rows)
+        for p, pk in zip(kept, pks, strict=True):
             p.pk = pk
 
 
@@ -351,11 +370,6 @@ class Pipeline:
                 "meta.timestamp must be a finite number of seconds in robot time",
                 details={"timestamp": str(meta.timestamp)},
             )
-        if meta.frame_id is not None:
-            with self.db.read() as uow:
-                seen = uow.frames.by_uid(rig_id, meta.frame_id)
-            if seen is not None:
-                return FrameAck(frame_id=seen.frame_uid, status="queued")
         head = image_header(data, max_side_px=self.settings.ingest.max_image_side_px)
         gray: Gray | None = None
         if self.collectors is not None and self.collectors.wants(rig_id, cam.id, meta.timestamp):
@@ -363,7 +377,15 @@ class Pipeline:
             self.collectors.offer(rig_id, cam.id, meta.timestamp, gray)
         uid = meta.frame_id or uuid.uuid4().hex
         key = (rig_id, cam.id)
+        # A resent frame (same frame_id) is answered as it was the first time: a queued one
+        # fails the row's unique key in the group commit below; one the sampler turns away
+        # is looked up, but only when its timestamp is not past every kept one (a frame that
+        # was queued has such a timestamp), so the usual turned-away frame costs no query.
         if not self._sampler.wants(key, meta.timestamp, rig.monitoring.sample_hz):
+            if meta.frame_id is not None and self._sampler.not_after_last(key, meta.timestamp):
+                with self.db.connection(write=False) as conn:
+                    if FrameIndex(conn).uid_seen(rig_id, meta.frame_id):
+                        return FrameAck(frame_id=uid, status="queued")
             return FrameAck(frame_id=uid, status="sampled_out")
         if gray is None:
             check_integrity(data, head)  # the worker decodes
@@ -383,8 +405,11 @@ class Pipeline:
                     )
                 )
             except IntegrityError:
-                # the same frame_id arrived twice at once: the other request acknowledged it
+                # a resent frame_id, or the same one twice at once: its first copy is queued
                 self.spool.delete(rel)
+                with self.db.connection(write=False) as conn:
+                    if not FrameIndex(conn).uid_seen(rig_id, uid):
+                        raise  # another constraint: not a duplicate, never "queued"
                 self._release()
                 return FrameAck(frame_id=uid, status="queued")
             except BaseException:
@@ -565,13 +590,13 @@ class Pipeline:
 
 
 def _episode_of(
-    uow: UnitOfWork, rig_id: str, episode_id: str | None, timestamp: float
+    index: FrameIndex, rig_id: str, episode_id: str | None, timestamp: float
 ) -> EpisodeRef | None:
     """The frame's episode: the one named (404 when the rig has none of that id), else the one
     recording at ``timestamp``, if any."""
     if episode_id is None:
-        return uow.frames.episode_at(rig_id, timestamp)
-    ep = uow.frames.episode(rig_id, episode_id)
+        return index.episode_at(rig_id, timestamp)
+    ep = index.episode(rig_id, episode_id)
     if ep is None:
         raise NotFound(
             f"rig {rig_id!r} has no episode {episode_id!r}; start it first "

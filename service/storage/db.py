@@ -14,7 +14,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event, text
+from sqlalchemy import Connection, Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
@@ -77,8 +77,9 @@ class Database:
         #: the alert sinks and rules every unit of work records alerts with
         self.alerting = alerting or AlertPolicy()
         self._read = sessionmaker(bind=self.engine, expire_on_commit=False, autoflush=False)
+        self._write_engine = self.engine.execution_options(**{_WRITE: True})
         self._write = sessionmaker(
-            bind=self.engine.execution_options(**{_WRITE: True}),
+            bind=self._write_engine,
             expire_on_commit=False,
             autoflush=False,
         )
@@ -105,6 +106,25 @@ class Database:
                 yield UnitOfWork(session, clock=self.clock, alerting=self.alerting)
             finally:
                 session.rollback()
+
+    @contextmanager
+    def connection(self, *, write: bool) -> Iterator[Connection]:
+        """A bare Core connection in one transaction, committed at the end when ``write`` (a
+        write begins as a unit of work does), else rolled back; unreachable -> Unavailable.
+
+        For the per-frame path of ingest, where an ORM session's set-up and bookkeeping cost
+        more than the statements (measured: 1.0 ms against 0.4 ms of CPU a frame row).
+        """
+        with _unreachable_is_unavailable(self):
+            if write:
+                with self._write_engine.begin() as conn:
+                    yield conn
+            else:
+                with self.engine.connect() as conn:
+                    try:
+                        yield conn
+                    finally:
+                        conn.rollback()
 
     def session(self, *, write: bool) -> Session:
         """A bare session for code that manages its own transaction (migrations, tests)."""

@@ -95,7 +95,8 @@ class Spool:
 
     def sync_dirs(self, rels: Iterable[str]) -> None:
         """fsync, once each, the directories of the files ``rels`` (made by :meth:`write_file`)."""
-        for folder in sorted({self.path(r).parent for r in rels}):
+        # rels made by write_file: no need to resolve them (path() does, for rels from rows)
+        for folder in sorted({(self.root / r).parent for r in rels}):
             try:
                 _fsync_dir(folder)
             except OSError as e:

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 
-from sqlalchemy import func, select, update
+from sqlalchemy import Connection, Row, bindparam, func, insert, select, update
 from sqlalchemy.orm import Session
 
 from service.storage.tables import Episode, Frame
@@ -42,6 +42,37 @@ class EpisodeRef:
     @property
     def ended(self) -> bool:
         return self.ended_at is not None
+
+
+class FrameIndex:
+    """What ingest does for every frame, in Core statements built once, over a bare
+    connection (:meth:`~service.storage.db.Database.connection`): an ORM session and entities
+    cost more than these statements themselves."""
+
+    def __init__(self, conn: Connection) -> None:
+        self.conn = conn
+
+    def add_many(self, rows: Sequence[Mapping[str, object]]) -> list[int]:
+        """Insert frame rows (column name -> value, as :meth:`FrameRepository.add` takes them)
+        in one statement; their ids, in the order given."""
+        if not rows:
+            return []
+        return [int(pk) for pk in self.conn.execute(_INSERT_FRAMES, list(rows)).scalars()]
+
+    def uid_seen(self, rig_id: str, frame_uid: str) -> bool:
+        """Whether the rig already has a frame of that idempotency key."""
+        found = self.conn.execute(_UID_SEEN, {"rig": rig_id, "uid": frame_uid})
+        return found.first() is not None
+
+    def episode(self, rig_id: str, episode_id: str) -> EpisodeRef | None:
+        params = {"rig": rig_id, "episode": episode_id}
+        row = self.conn.execute(_EPISODE_NAMED, params).first()
+        return None if row is None else _episode_of_row(row)
+
+    def episode_at(self, rig_id: str, timestamp: float) -> EpisodeRef | None:
+        """The rig's episode whose span holds ``timestamp`` (one still recording has no end)."""
+        row = self.conn.execute(_EPISODE_AT, {"rig": rig_id, "t": timestamp}).first()
+        return None if row is None else _episode_of_row(row)
 
 
 class FrameRepository:
@@ -167,10 +198,7 @@ class FrameRepository:
     # -- the episode of a frame -----------------------------------------------------------------
 
     def episode(self, rig_id: str, episode_id: str) -> EpisodeRef | None:
-        row = self.s.scalars(
-            select(Episode).where(Episode.rig_id == rig_id, Episode.episode_id == episode_id)
-        ).first()
-        return None if row is None else _episode(row)
+        return FrameIndex(self.s.connection()).episode(rig_id, episode_id)
 
     def episode_by_pk(self, pk: int) -> EpisodeRef | None:
         row = self.s.get(Episode, pk)
@@ -178,17 +206,7 @@ class FrameRepository:
 
     def episode_at(self, rig_id: str, timestamp: float) -> EpisodeRef | None:
         """The rig's episode whose span holds ``timestamp`` (one still recording has no end)."""
-        row = self.s.scalars(
-            select(Episode)
-            .where(
-                Episode.rig_id == rig_id,
-                Episode.started_at <= timestamp,
-                (Episode.ended_at.is_(None)) | (Episode.ended_at >= timestamp),
-            )
-            .order_by(Episode.started_at.desc())
-            .limit(1)
-        ).first()
-        return None if row is None else _episode(row)
+        return FrameIndex(self.s.connection()).episode_at(rig_id, timestamp)
 
     def recording(self, rig_id: str) -> list[EpisodeRef]:
         rows = self.s.scalars(
@@ -217,6 +235,53 @@ def _record(row: Frame) -> FrameRecord:
         spool_path=row.spool_path,
         media_type=row.media_type,
         purpose=row.purpose,
+    )
+
+
+# FrameIndex's statements: built once, executed with bound parameters.
+_INSERT_FRAMES = insert(Frame).returning(Frame.id, sort_by_parameter_order=True)
+_UID_SEEN = (
+    select(Frame.id)
+    .where(Frame.rig_id == bindparam("rig"), Frame.frame_uid == bindparam("uid"))
+    .limit(1)
+)
+_EPISODE = select(
+    Episode.pk,
+    Episode.rig_id,
+    Episode.episode_id,
+    Episode.started_at,
+    Episode.ended_at,
+    Episode.calibration_version_id,
+    Episode.status,
+    Episode.created_at,
+)
+_EPISODE_NAMED = _EPISODE.where(
+    Episode.rig_id == bindparam("rig"), Episode.episode_id == bindparam("episode")
+)
+_EPISODE_AT = (
+    _EPISODE.where(
+        Episode.rig_id == bindparam("rig"),
+        Episode.started_at <= bindparam("t"),
+        Episode.ended_at.is_(None) | (Episode.ended_at >= bindparam("t")),
+    )
+    .order_by(Episode.started_at.desc())
+    .limit(1)
+)
+
+
+def _episode_of_row(
+    row: Row[int, str, str, float, float | None, int | None, str, datetime],
+) -> EpisodeRef:
+    pk, rig_id, episode_id, started_at, ended_at, version, status, created_at = row
+    return EpisodeRef(
+        pk=pk,
+        rig_id=rig_id,
+        episode_id=episode_id,
+        started_at=started_at,
+        ended_at=ended_at,
+        calibration_version=version,
+        status=status,
+        created_at=created_at,
     )
 
 

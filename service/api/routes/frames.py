@@ -16,9 +16,9 @@ from typing import Any, Protocol
 
 from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
+from python_multipart.exceptions import FormParserError
+from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.concurrency import run_in_threadpool
-from starlette.datastructures import UploadFile
-from starlette.formparsers import MultiPartException, MultiPartParser
 
 from service.api.auth import role
 from service.api.context import RigId
@@ -34,6 +34,8 @@ router = APIRouter(prefix="/v1/rigs/{rig}", tags=["ingest"])
 
 _EPISODE = re.compile(r"^[A-Za-z0-9._:-]{1,128}$")
 _META_KEYS = {"camera_id", "timestamp", "episode_id", "frame_id"}
+_META_MAX_BYTES = 64 * 1024
+_MAX_PARTS = 4
 
 
 class FrameAckLike(Protocol):
@@ -71,6 +73,83 @@ def _too_large(limit: int) -> PayloadTooLarge:
         "at most that size per request",
         details={"max_body_bytes": limit},
     )
+
+
+class _Parts:
+    """The parts of a multipart body by name, fed chunk by chunk to python-multipart's parser.
+
+    Starlette's form parser would copy each part through a ``SpooledTemporaryFile`` (a real
+    file past 1 MB) and an ``UploadFile``; a frame's two parts are simply collected here.
+    """
+
+    def __init__(self, content_type: str) -> None:
+        _, params = parse_options_header(content_type)
+        boundary = params.get(b"boundary")
+        if not boundary:
+            raise BadInput(
+                "the multipart body has no boundary (Content-Type: multipart/form-data; "
+                "boundary=...); let the HTTP client build the form"
+            )
+        self.parts: list[tuple[str | None, list[bytes]]] = []  # (name, chunks)
+        self._header = bytearray()
+        self._value = bytearray()
+        self._parser = MultipartParser(
+            boundary,
+            {
+                "on_part_begin": self._part_begin,
+                "on_header_field": self._header_field,
+                "on_header_value": self._header_value,
+                "on_header_end": self._header_end,
+                "on_part_data": self._part_data,
+            },
+        )
+
+    def feed(self, chunk: bytes) -> None:
+        try:
+            self._parser.write(chunk)
+        except FormParserError as e:
+            raise _unreadable(str(e)) from None
+
+    def finish(self) -> dict[str, list[bytes]]:
+        try:
+            self._parser.finalize()
+        except FormParserError as e:
+            raise _unreadable(str(e)) from None
+        out: dict[str, list[bytes]] = {}
+        for name, chunks in self.parts:
+            if name is not None:
+                out.setdefault(name, []).append(chunks[0] if len(chunks) == 1 else b"".join(chunks))
+        return out
+
+    def _part_begin(self) -> None:
+        if len(self.parts) >= _MAX_PARTS:
+            raise BadInput("the multipart body has too many parts; send meta and image only")
+        self.parts.append((None, []))
+
+    def _header_field(self, data: bytes, start: int, end: int) -> None:
+        self._header += data[start:end]
+
+    def _header_value(self, data: bytes, start: int, end: int) -> None:
+        self._value += data[start:end]
+
+    def _header_end(self) -> None:
+        if bytes(self._header).lower() == b"content-disposition":
+            _, params = parse_options_header(bytes(self._value))
+            name = params.get(b"name")
+            if name is not None:
+                self.parts[-1] = (name.decode("utf-8", errors="replace"), self.parts[-1][1])
+        self._header.clear()
+        self._value.clear()
+
+    def _part_data(self, data: bytes, start: int, end: int) -> None:
+        name, chunks = self.parts[-1]
+        chunks.append(data[start:end])
+        if name == "meta" and sum(map(len, chunks)) > _META_MAX_BYTES:
+            raise BadInput(f"the meta part exceeds {_META_MAX_BYTES} bytes; send a small JSON")
+
+
+def _unreadable(why: str) -> BadInput:
+    return BadInput(f"the multipart body cannot be read ({why}); send parts meta and image")
 
 
 def _parse_meta(raw: str | bytes) -> dict[str, Any]:
@@ -142,34 +221,18 @@ async def post_frame(request: Request, rig: RigId) -> JSONResponse:
                 raise _too_large(limit)
             yield chunk
 
-    try:
-        form = await MultiPartParser(
-            request.headers, body(), max_files=2, max_fields=2, max_part_size=64 * 1024
-        ).parse()
-    except MultiPartException as e:
-        raise BadInput(
-            f"the multipart body cannot be read ({e.message}); send parts meta and image"
-        ) from None
-    try:
-        meta_part = form.get("meta")
-        image_part = form.get("image")
-        if meta_part is None:
-            raise BadInput("the meta part is missing (JSON: camera_id, timestamp, ...)")
-        if image_part is None:
-            raise BadInput("the image part is missing (a PNG or JPEG file)")
-        if len(form.getlist("image")) > 1 or len(form.getlist("meta")) > 1:
-            raise BadInput("send one meta part and one image part per request")
-        if isinstance(meta_part, UploadFile):
-            raw: str | bytes = await meta_part.read()
-        else:
-            raw = meta_part
-        meta = _parse_meta(raw)
-        if isinstance(image_part, UploadFile):
-            data = await image_part.read()
-        else:
-            data = image_part.encode("latin-1", errors="replace")
-    finally:
-        await form.close()
+    parts = _Parts(ctype)
+    async for chunk in body():
+        parts.feed(chunk)
+    form = parts.finish()
+    if "meta" not in form:
+        raise BadInput("the meta part is missing (JSON: camera_id, timestamp, ...)")
+    if "image" not in form:
+        raise BadInput("the image part is missing (a PNG or JPEG file)")
+    if len(form["image"]) > 1 or len(form["meta"]) > 1:
+        raise BadInput("send one meta part and one image part per request")
+    meta = _parse_meta(form["meta"][0])
+    data = form["image"][0]
     if not data:
         raise BadInput("the image part is empty; send the encoded PNG or JPEG bytes")
     from service.daemon.metrics import count_frame  # here: the daemon package imports the API

@@ -167,11 +167,30 @@ def build_from_file(
     return build(load_settings(path, env), clock=clock)
 
 
-def serve(daemon: Daemon, *, host: str = "127.0.0.1", port: int = 8000) -> None:
-    """Run the daemon under uvicorn until interrupted (one worker: the scheduler runs once)."""
+def serve(
+    daemon: Daemon,
+    *,
+    host: str = "127.0.0.1",
+    port: int = 8000,
+    access_log: bool = False,
+    lifespan: bool = True,
+) -> None:
+    """Run the daemon under uvicorn until interrupted (one worker: the scheduler runs once).
+
+    No access log by default: frames arrive at hundreds a second and are counted in
+    ``/metrics``; errors are logged either way. ``lifespan=False`` serves the API without
+    starting the detection pool and the scheduler (the ingest benchmark's baseline).
+    """
     import uvicorn
 
     try:
-        uvicorn.run(daemon.app, host=host, port=port, log_level="info")
+        uvicorn.run(
+            daemon.app,
+            host=host,
+            port=port,
+            log_level="info",
+            access_log=access_log,
+            lifespan="on" if lifespan else "off",
+        )
     finally:
         daemon.close()

@@ -40,6 +40,19 @@ def test_config_check_names_the_key_and_exits_2(cli: CliRunner, tmp_path: Path) 
     assert "rigs[arm-1].board.square_length" in lines[0] and "looks like millimetres" in lines[0]
 
 
+def test_config_check_decodes_webhook_secrets_as_serve_does(cli: CliRunner, tmp_path: Path) -> None:
+    d = yaml.safe_load(EXAMPLE.read_text())
+    # starts with whsec_ (the schema's check) but decodes to 2 bytes: serve would refuse it
+    d["alerts"] = [{"kind": "webhook", "url": "http://127.0.0.1:9/hook", "secret": "whsec_abc"}]
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(d))
+    r = cli.invoke(app, ["config", "check", str(bad)])
+    assert r.exit_code == 2
+    lines = [ln for ln in r.output.splitlines() if ln.strip()]
+    assert len(lines) == 1
+    assert "alerts[0].secret" in lines[0] and "decodes to 2 bytes" in lines[0]
+
+
 def test_token_new_prints_the_token_and_its_config_line(cli: CliRunner) -> None:
     r = cli.invoke(app, ["token", "new", "--role", "ingest", "--name", "capture-2"])
     assert r.exit_code == 0

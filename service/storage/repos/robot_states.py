@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sqlalchemy import Text, cast, delete, insert, select
+from sqlalchemy import Text, cast, delete, func, insert, select
 from sqlalchemy.orm import Session
 
 from service.storage.tables import RobotState
@@ -53,7 +53,20 @@ class RobotStateRepository:
             return None
         return np.asarray(T[int(np.argmin(np.abs(t - t_s)))])
 
-    def delete_before(self, t_s: float) -> int:
-        """Retention: states with a robot timestamp before ``t_s``."""
-        res = self.s.execute(delete(RobotState).where(RobotState.timestamp < t_s))
-        return int(getattr(res, "rowcount", 0) or 0)
+    def delete_older_than(self, span_s: float) -> int:
+        """Retention: each rig's states more than ``span_s`` older than its newest one.
+
+        Measured in the rig's own robot time, so it holds whatever that clock's epoch is (a
+        robot that counts from its boot, not from 1970); returns how many went."""
+        newest = self.s.execute(
+            select(RobotState.rig_id, func.max(RobotState.timestamp)).group_by(RobotState.rig_id)
+        ).all()
+        n = 0
+        for rig_id, t_max in newest:
+            res = self.s.execute(
+                delete(RobotState).where(
+                    RobotState.rig_id == rig_id, RobotState.timestamp < float(t_max) - span_s
+                )
+            )
+            n += int(getattr(res, "rowcount", 0) or 0)
+        return n

@@ -54,6 +54,7 @@ class IntrinsicsConfig:
     ``good_px`` / ``suspect_px``: verdict bounds on rms. ``outlier_factor`` and ``outlier_floor_px``:
     a view whose rms exceeds max(factor * median view rms, floor) is rejected, worst first, while
     at least ``min_views`` remain. ``grid``: (columns, rows) of the coverage grid.
+    ``extrapolate_warn_px``: warn when the projection at an image corner has a larger 1-sigma.
     """
 
     good_px: float = 0.3
@@ -63,6 +64,7 @@ class IntrinsicsConfig:
     min_views: int = 4
     grid: tuple[int, int] = (8, 6)
     min_corner_fraction: float = 0.5
+    extrapolate_warn_px: float = 0.5
 
     def __post_init__(self) -> None:
         if not 0 < self.good_px <= self.suspect_px:
@@ -100,6 +102,38 @@ class Coverage:
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
+class Extrapolation:
+    """How far out the data pin the lens, and how the fitted distortion behaves beyond.
+
+    ``data_radius_px``: the largest distance of a kept corner from the principal point;
+    ``corner_radius_px``: that of the farthest image corner; ``fraction`` their ratio (below 1
+    the model is extrapolated into the rim). ``monotonic``: the fitted radial distortion maps
+    undistorted radius to image radius one-to-one (strictly increasing) from the centre out to
+    the farthest image corner (False when it folds back or never reaches the corner).
+    ``corner_sigma_px``: the largest 1-sigma (2-D) over the four image corners of the
+    projection of the fitted camera's ray through that corner, from the parameters' covariance
+    (a large value: the data do not pin the lens there). ``warnings``: plain-language findings.
+    """
+
+    data_radius_px: float
+    corner_radius_px: float
+    fraction: float
+    monotonic: bool
+    corner_sigma_px: float
+    warnings: tuple[str, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "data_radius_px": self.data_radius_px,
+            "corner_radius_px": self.corner_radius_px,
+            "fraction": self.fraction,
+            "monotonic_to_corner": self.monotonic,
+            "corner_sigma_px": self.corner_sigma_px,
+            "warnings": list(self.warnings),
+        }
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
 class IntrinsicsResult:
     """The calibrated camera and everything needed to judge it.
 
@@ -118,6 +152,7 @@ class IntrinsicsResult:
     residuals_px: tuple[Array, ...] = field(repr=False)
     rejected: tuple[DroppedFrame, ...]
     coverage: Coverage
+    extrapolation: Extrapolation
     verdict: Verdict
     config: IntrinsicsConfig
 
@@ -171,6 +206,7 @@ class IntrinsicsResult:
                 {"name": r.name, "index": r.index, "reason": r.reason} for r in self.rejected
             ],
             "coverage": self.coverage.to_json(),
+            "extrapolation": self.extrapolation.to_json(),
         }
 
 
@@ -246,6 +282,7 @@ class _Fit:
     tvecs: list[Array]
     residuals: list[Array]  # (N_i, 2) per view
     std: Array  # (P,)
+    cov: Array  # (P, P) of the intrinsics
 
 
 def _fit(model: ModelName, obj: list[Array], img: list[Array], size: tuple[int, int]) -> _Fit:
@@ -267,11 +304,79 @@ def _fit(model: ModelName, obj: list[Array], img: list[Array], size: tuple[int, 
     sigma2 = float(r @ r) / dof
     JtJ = J.T @ J
     try:
-        cov = np.linalg.inv(JtJ) * sigma2
-        std = np.sqrt(np.clip(np.diag(cov)[:n_int], 0.0, None))
+        cov = (np.linalg.inv(JtJ) * sigma2)[:n_int, :n_int]
+        std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     except np.linalg.LinAlgError:
+        cov = np.full((n_int, n_int), np.inf)
         std = np.full(n_int, np.inf)
-    return _Fit(K=K, dist=dist, rvecs=rvecs, tvecs=tvecs, residuals=residuals, std=std)
+    return _Fit(K=K, dist=dist, rvecs=rvecs, tvecs=tvecs, residuals=residuals, std=std, cov=cov)
+
+
+def _radial(model: ModelName, dist: Array, r_u: Array) -> Array:
+    """Image (distorted) normalised radius of undistorted normalised radius ``r_u`` (radial
+    terms only)."""
+    if model == "fisheye":
+        th = np.arctan(r_u)
+        t2 = th**2
+        k1, k2, k3, k4 = dist[:4]
+        out: Array = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+        return out
+    s = r_u**2
+    num = 1 + s * (dist[0] + s * (dist[1] + s * dist[4]))
+    den = 1 + s * (dist[5] + s * (dist[6] + s * dist[7])) if model == "rational" else 1.0
+    out = r_u * num / den
+    return out
+
+
+def _extrapolation(
+    camera: CameraModel, fit: _Fit, corners: Sequence[Array], extrapolate_warn_px: float
+) -> Extrapolation:
+    model = camera.model
+    c = np.array([camera.cx, camera.cy])
+    f = np.array([camera.fx, camera.fy])
+    w, h = camera.width, camera.height
+    img_corners = np.array([[0.0, 0.0], [w - 1.0, 0.0], [0.0, h - 1.0], [w - 1.0, h - 1.0]])
+    corner_radius = float(np.max(np.linalg.norm(img_corners - c, axis=1)))
+    data_radius = max(float(np.max(np.linalg.norm(p - c, axis=1))) for p in corners)
+    # monotonic out to the farthest corner, in normalised image radius
+    rd_corner = float(np.max(np.linalg.norm((img_corners - c) / f, axis=1)))
+    r_max = 20.0 if model != "fisheye" else 1e3  # fisheye: theta up to ~90 degrees
+    r_u = np.concatenate([np.linspace(0.0, 2.0, 4001)[:-1], np.geomspace(2.0, r_max, 2000)])
+    r_d = _radial(model, camera.dist, r_u)
+    reach = np.flatnonzero(r_d >= rd_corner)
+    monotonic = bool(reach.size) and bool(np.all(np.diff(r_d[: reach[0] + 1]) > 0))
+    # 1-sigma of the projection of the fitted ray through each image corner
+    sig = np.inf
+    if np.all(np.isfinite(fit.cov)):
+        rays = camera.normalize(img_corners)
+        sig = 0.0
+        for ray in rays:
+            obj = np.array([[ray[0], ray[1], 1.0]])
+            _, J, _ = _project_with_jacobian(
+                model, obj, np.zeros(3), np.zeros(3), camera.K, camera.dist
+            )
+            sig = max(sig, float(np.sqrt(max(np.trace(J @ fit.cov @ J.T), 0.0))))
+    warnings: list[str] = []
+    if not monotonic:
+        warnings.append(
+            "the fitted distortion is not one-to-one out to the image corners: "
+            "undistorting the rim is unreliable"
+        )
+    if sig > extrapolate_warn_px:
+        warnings.append(
+            f"the corners of the image are extrapolated: the data reach {data_radius:.0f} of "
+            f"{corner_radius:.0f} px from the principal point and the projection there is "
+            f"uncertain by {sig:.2g} px (1-sigma); add views with the board in the image "
+            "corners or use a model with fewer coefficients"
+        )
+    return Extrapolation(
+        data_radius_px=data_radius,
+        corner_radius_px=corner_radius,
+        fraction=data_radius / corner_radius,
+        monotonic=monotonic,
+        corner_sigma_px=sig,
+        warnings=tuple(warnings),
+    )
 
 
 def coverage_counts(
@@ -385,6 +490,7 @@ def calibrate_intrinsics(
         residuals_px=tuple(fit.residuals),
         rejected=tuple(rejected),
         coverage=_coverage(img, size, distances, cfg.grid),
+        extrapolation=_extrapolation(camera, fit, img, cfg.extrapolate_warn_px),
         verdict=verdict_for(rms, cfg),
         config=cfg,
     )

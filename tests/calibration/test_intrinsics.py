@@ -164,6 +164,14 @@ def test_simulated_intrinsics(model: str) -> None:
     doc = json.loads(json.dumps(r.to_json()))
     assert doc["model"] == model and len(doc["per_view"]) == 20
     assert doc["coverage"]["fraction"] == 1.0
+    x = doc["extrapolation"]
+    assert 0.9 < x["fraction"] < 1.0  # no ChArUco corner lies within a square of the rim
+    if model == "rational":
+        # measured: a pole-zero pair of the fitted ratio at undistorted radius 0.953, inside the
+        # image corners (narrow enough that the 20 px grid misses it); the result says so
+        assert not x["monotonic_to_corner"] and x["warnings"]
+    else:
+        assert x["monotonic_to_corner"] and not x["warnings"]
 
 
 SYNTHETIC_SEEDS = (1, 2, 3, 4, 5)
@@ -211,7 +219,11 @@ def test_acceptance_over_seeds(model: str) -> None:
         "its 8-coefficient ratio is nearly degenerate and extrapolates wildly into the last ~5 % "
         "of the radius, which no ChArUco corner reaches (a corner needs both neighbouring markers "
         "whole, so none lies within a square of the rim). The rendered seed 1 is 0.024 / 0.062 px "
-        "(the rational's worst grid point there is 1.4 px off)."
+        "(the rational's worst grid point there is 1.4 px off). The result's extrapolation "
+        "report warns for the rational on all five seeds (test_extrapolation_is_reported). "
+        "A Tikhonov prior on k3 and k6 (sigma 0.1 at the data's rim) brought the rational to "
+        "0.023-0.060 px but biased a pure polynomial lens by 0.13-0.22 px noise-free, so it is "
+        "not used."
     ),
 )
 @pytest.mark.parametrize("model", ["pinhole", "rational"])
@@ -219,6 +231,24 @@ def test_projection_over_full_image_all_seeds(model: str) -> None:
     """Acceptance 1's projection bound (0.1 px rms over the full image) on seeds 1-5."""
     worst = max(_acceptance_errors(*_synthetic(model, s))["projection"] for s in SYNTHETIC_SEEDS)
     assert worst < 0.1, f"worst projection rms {worst:.3f} px"
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_extrapolation_is_reported(model: str) -> None:
+    """The result says how far the data reach and how uncertain the projection at the image
+    corners is. On seeds 1-5 the pinhole's and fisheye's corner 1-sigma is 0.17-0.25 px and
+    they do not warn; the rational's is 0.8-1600 px (its 8 coefficients are not pinned in the
+    last ~5 % of the radius, where seeds 1, 2, 4 miss the true projection by 0.2-12 px) and it
+    warns on every seed, twice (also not one-to-one out to the corner) on seeds 2 and 4."""
+    for seed in SYNTHETIC_SEEDS:
+        x = _synthetic(model, seed)[1].extrapolation
+        assert 0.9 < x.fraction < 1.0
+        assert x.data_radius_px < x.corner_radius_px
+        if model == "rational":
+            assert x.corner_sigma_px > 0.5
+            assert any("extrapolated" in w for w in x.warnings)
+        else:
+            assert x.monotonic and x.corner_sigma_px < 0.5 and not x.warnings
 
 
 def test_outlier_view_is_rejected() -> None:

@@ -139,7 +139,9 @@ class IntrinsicsResult:
 
     Per kept view i: names[i], per_view_rms_px[i], T_camera_board[i] (4, 4),
     corners_px[i] (N_i, 2), residuals_px[i] (N_i, 2) = projected - detected.
-    std_devs: 1-sigma of each parameter of PARAM_NAMES[model] (px for fx..cy).
+    std_devs: 1-sigma of each parameter of PARAM_NAMES[model] (px for fx..cy; 0 for one held
+    fixed). model_selection (rational only): which coefficients were held at 0 and the F-test
+    that decided it (``_fit_selected``).
     """
 
     camera: CameraModel
@@ -155,6 +157,7 @@ class IntrinsicsResult:
     extrapolation: Extrapolation
     verdict: Verdict
     config: IntrinsicsConfig
+    model_selection: dict[str, Any] | None = None
 
     @property
     def n_corners(self) -> int:
@@ -207,6 +210,7 @@ class IntrinsicsResult:
             ],
             "coverage": self.coverage.to_json(),
             "extrapolation": self.extrapolation.to_json(),
+            **({"model_selection": self.model_selection} if self.model_selection else {}),
         }
 
 
@@ -224,8 +228,10 @@ def _solve(
     obj: list[Array],
     img: list[Array],
     size: tuple[int, int],
+    fixed: tuple[str, ...] = (),
 ) -> tuple[Array, Array, list[Array], list[Array]]:
-    """One OpenCV solve: K (3, 3), dist (n,), rvecs and tvecs (3,) per view."""
+    """One OpenCV solve: K (3, 3), dist (n,), rvecs and tvecs (3,) per view; ``fixed``: the
+    rational model's ``k3`` / ``k6`` held at 0."""
     if model == "fisheye":
         flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
         o = [p.reshape(1, -1, 3) for p in obj]
@@ -235,6 +241,9 @@ def _solve(
         )
     else:
         flags = cv2.CALIB_RATIONAL_MODEL if model == "rational" else 0
+        flags |= (cv2.CALIB_FIX_K3 if "k3" in fixed else 0) | (
+            cv2.CALIB_FIX_K6 if "k6" in fixed else 0
+        )
         o = [p.reshape(-1, 1, 3).astype(np.float32) for p in obj]
         i = [p.reshape(-1, 1, 2).astype(np.float32) for p in img]
         res = cv2.calibrateCameraExtended(
@@ -281,12 +290,21 @@ class _Fit:
     rvecs: list[Array]
     tvecs: list[Array]
     residuals: list[Array]  # (N_i, 2) per view
-    std: Array  # (P,)
-    cov: Array  # (P, P) of the intrinsics
+    std: Array  # (P,); 0 for a fixed coefficient
+    cov: Array  # (P, P) of the intrinsics; 0 in a fixed coefficient's row and column
+    rss: float  # sum of squared residuals
+    dof: int  # residuals minus free parameters
+    fixed: tuple[str, ...] = ()
 
 
-def _fit(model: ModelName, obj: list[Array], img: list[Array], size: tuple[int, int]) -> _Fit:
-    K, dist, rvecs, tvecs = _solve(model, obj, img, size)
+def _fit(
+    model: ModelName,
+    obj: list[Array],
+    img: list[Array],
+    size: tuple[int, int],
+    fixed: tuple[str, ...] = (),
+) -> _Fit:
+    K, dist, rvecs, tvecs = _solve(model, obj, img, size, fixed)
     n_int = len(PARAM_NAMES[model])
     M = len(obj)
     rows_J: list[Array] = []
@@ -299,17 +317,77 @@ def _fit(model: ModelName, obj: list[Array], img: list[Array], size: tuple[int, 
         block[:, n_int + 6 * v : n_int + 6 * v + 6] = J_ext
         rows_J.append(block)
     J = np.vstack(rows_J)
+    free = np.array([n not in fixed for n in PARAM_NAMES[model]] + [True] * (6 * M))
+    J = J[:, free]
     r = np.concatenate([e.reshape(-1) for e in residuals])
     dof = max(r.size - J.shape[1], 1)
-    sigma2 = float(r @ r) / dof
+    rss = float(r @ r)
     JtJ = J.T @ J
+    free_int = np.flatnonzero(free[:n_int])
+    cov = np.zeros((n_int, n_int))
     try:
-        cov = (np.linalg.inv(JtJ) * sigma2)[:n_int, :n_int]
+        k = free_int.size
+        cov[np.ix_(free_int, free_int)] = (np.linalg.inv(JtJ) * (rss / dof))[:k, :k]
         std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     except np.linalg.LinAlgError:
         cov = np.full((n_int, n_int), np.inf)
         std = np.full(n_int, np.inf)
-    return _Fit(K=K, dist=dist, rvecs=rvecs, tvecs=tvecs, residuals=residuals, std=std, cov=cov)
+    return _Fit(
+        K=K,
+        dist=dist,
+        rvecs=rvecs,
+        tvecs=tvecs,
+        residuals=residuals,
+        std=std,
+        cov=cov,
+        rss=rss,
+        dof=dof,
+        fixed=fixed,
+    )
+
+
+#: The rational model's highest-order terms (r^6 of its numerator and denominator), held at 0
+#: unless the data need them: with all 8 coefficients the ratio is nearly degenerate, fits the
+#: data no better and swings by pixels beyond the radius the corners reach (measured on 20-view
+#: captures: 0.07-12 px rms over the full image, against 0.02-0.06 px with these fixed).
+RATIONAL_OPTIONAL = ("k3", "k6")
+#: significance of the F-test that frees them: the data must reject the simpler lens this surely
+RATIONAL_F_ALPHA = 1e-3
+
+
+def _fit_selected(
+    model: ModelName, obj: list[Array], img: list[Array], size: tuple[int, int]
+) -> tuple[_Fit, dict[str, Any] | None]:
+    """The fit, and for the rational model which of its coefficients the data support.
+
+    Both the full rational lens and the one with ``RATIONAL_OPTIONAL`` at 0 are fitted; the
+    full one is kept only when an F-test on their residuals rejects the simpler one at
+    ``RATIONAL_F_ALPHA`` (the extra terms explain more than noise would).
+    """
+    if model != "rational":
+        return _fit(model, obj, img, size), None
+    from scipy.stats import f as f_dist
+
+    full = _fit(model, obj, img, size)
+    reduced = _fit(model, obj, img, size, RATIONAL_OPTIONAL)
+    q = len(RATIONAL_OPTIONAL)
+    F = max(reduced.rss - full.rss, 0.0) / q / (full.rss / full.dof)
+    p = float(f_dist.sf(F, q, full.dof))
+    keep_full = p < RATIONAL_F_ALPHA
+    chosen = full if keep_full else reduced
+    selection = {
+        "fixed_at_zero": list(chosen.fixed),
+        "f_statistic": F,
+        "p_value": p,
+        "rms_full_px": _rms(full),
+        "rms_reduced_px": _rms(reduced),
+    }
+    return chosen, selection
+
+
+def _rms(fit: _Fit) -> float:
+    all_r = np.concatenate(fit.residuals)
+    return float(np.sqrt(np.mean(np.sum(all_r**2, axis=1))))
 
 
 def _radial(model: ModelName, dist: Array, r_u: Array) -> Array:
@@ -451,7 +529,7 @@ def calibrate_intrinsics(
     size = frames.image_size
     obj = [d.object_points(spec) for d in dets]
     img = [d.corners_px for d in dets]
-    fit = _fit(model, obj, img, size)
+    fit, selection = _fit_selected(model, obj, img, size)
     while len(dets) > cfg.min_views:
         per_view = np.array([np.sqrt(np.mean(np.sum(e**2, axis=1))) for e in fit.residuals])
         med = float(np.median(per_view))
@@ -471,7 +549,7 @@ def calibrate_intrinsics(
         )
         for seq in (dets, view_names, view_index, obj, img):
             del seq[worst]  # type: ignore[attr-defined]
-        fit = _fit(model, obj, img, size)
+        fit, selection = _fit_selected(model, obj, img, size)
     per_view = np.array([np.sqrt(np.mean(np.sum(e**2, axis=1))) for e in fit.residuals])
     all_r = np.concatenate(fit.residuals)
     rms = float(np.sqrt(np.mean(np.sum(all_r**2, axis=1))))
@@ -493,4 +571,5 @@ def calibrate_intrinsics(
         extrapolation=_extrapolation(camera, fit, img, cfg.extrapolate_warn_px),
         verdict=verdict_for(rms, cfg),
         config=cfg,
+        model_selection=selection,
     )

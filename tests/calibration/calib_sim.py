@@ -360,12 +360,17 @@ def intrinsics_capture_poses(seed: int, model: str, size: tuple[int, int]) -> li
 
 
 def synthetic_intrinsics_detections(
-    seed: int, model: str, size: tuple[int, int], noise_px: float
+    seed: int,
+    model: str,
+    size: tuple[int, int],
+    noise_px: float,
+    *,
+    lens: CameraModel | None = None,
 ) -> tuple[list[CharucoDetection], CameraModel]:
     """The detectable corners (``detectable_corners``) of ``intrinsics_capture_poses`` projected
-    through the true camera, plus iid Gaussian noise of ``noise_px`` per axis: the capture without
-    the renderer and detector (for Cramer-Rao and many-seed checks)."""
-    cam = camera_model(model, size)
+    through the true camera (or ``lens``), plus iid Gaussian noise of ``noise_px`` per axis: the
+    capture without the renderer and detector (for Cramer-Rao and many-seed checks)."""
+    cam = lens if lens is not None else camera_model(model, size)
     obj = INTRINSICS_SPEC.corners_board()
     rng = np.random.default_rng([seed, 98])
     dets = []

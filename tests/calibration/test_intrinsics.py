@@ -9,7 +9,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from calib_sim import INTRINSICS_SPEC, Views, render_setup, synthetic_intrinsics_detections
+from calib_sim import (
+    INTRINSICS_SPEC,
+    Views,
+    camera_model,
+    render_setup,
+    synthetic_intrinsics_detections,
+)
 
 from service.calibration.intrinsics import IntrinsicsResult, NotEnoughViews, calibrate_intrinsics
 from service.vision.camera import CameraModel
@@ -144,8 +150,9 @@ def test_simulated_intrinsics(model: str) -> None:
     board close enough to fill the image, at least 58 % of its corners detectable per view, tilted
     ~30 degrees about eight directions, aimed at the centre, corners and edges.
     Bounds: cx, cy within 0.5 px, fx, fy within 0.1 %, the projection within 0.1 px rms over the
-    full image (measured at this seed: 0.024 / 0.062 / 0.038 px; over seeds 1-5 it does not
-    always hold for the pinhole and rational, ``test_projection_over_full_image_all_seeds``); rms
+    full image (over seeds 1-5 it holds for the rational and fisheye,
+    ``test_acceptance_over_seeds``, and for the pinhole on four of them,
+    ``test_projection_over_full_image_all_seeds``); rms
     within 20 % of what the noise implies (dof-corrected); the principal point also within 3 of
     the solver's own 1-sigma.
     """
@@ -166,12 +173,14 @@ def test_simulated_intrinsics(model: str) -> None:
     assert doc["coverage"]["fraction"] == 1.0
     x = doc["extrapolation"]
     assert 0.9 < x["fraction"] < 1.0  # no ChArUco corner lies within a square of the rim
+    assert x["monotonic_to_corner"] and not x["warnings"]
     if model == "rational":
-        # measured: a pole-zero pair of the fitted ratio at undistorted radius 0.953, inside the
-        # image corners (narrow enough that the 20 px grid misses it); the result says so
-        assert not x["monotonic_to_corner"] and x["warnings"]
+        # the data do not need the r^6 terms: held at 0, which pins the lens out to the rim
+        assert doc["model_selection"]["fixed_at_zero"] == ["k3", "k6"]
+        assert r.std_devs["k3"] == 0.0 and r.std_devs["k6"] == 0.0
+        assert est.dist[4] == 0.0 and est.dist[7] == 0.0
     else:
-        assert x["monotonic_to_corner"] and not x["warnings"]
+        assert "model_selection" not in doc
 
 
 SYNTHETIC_SEEDS = (1, 2, 3, 4, 5)
@@ -197,58 +206,102 @@ def _synthetic(model: str, seed: int) -> tuple[CameraModel, IntrinsicsResult]:
 
 @pytest.mark.parametrize("model", MODELS)
 def test_acceptance_over_seeds(model: str) -> None:
-    """Acceptance 1's cx, cy (0.5 px) and fx, fy (0.1 %) bounds on five captures (seeds 1-5,
-    true projections plus 0.2 px noise), and the fisheye's projection (0.1 px over the image).
+    """Acceptance 1's bounds on five captures (seeds 1-5, true projections plus 0.2 px noise):
+    cx, cy within 0.5 px and fx, fy within 0.1 % for every model; the projection within 0.1 px
+    over the full image for the rational and fisheye (the pinhole's is
+    ``test_projection_over_full_image_all_seeds``).
 
     Measured (1-sigma of cx, cy about 0.12, 0.09 px pinhole and rational, 0.05, 0.03 fisheye):
-    largest |d cx| 0.14 / 0.20 / 0.09 px, |d fx| 0.033 / 0.015 / 0.013 %. The pinhole's and
-    rational's projections are ``test_projection_over_full_image_all_seeds``.
+    largest |d cx| 0.14 / 0.20 / 0.09 px, |d fx| 0.033 / 0.018 / 0.013 %; projection rms
+    rational 0.023-0.060 px, fisheye 0.007-0.041 px.
     """
     for seed in SYNTHETIC_SEEDS:
         cam, r = _synthetic(model, seed)
         assert not r.rejected
-        _assert_acceptance(_acceptance_errors(cam, r), projection=model == "fisheye")
+        _assert_acceptance(_acceptance_errors(cam, r), projection=model != "pinhole")
 
 
 @pytest.mark.xfail(
     strict=True,
     reason=(
         "measured on seeds 1-5 (true projections + 0.2 px): the pinhole's projection over the full "
-        "image is 0.013-0.058 px rms on four seeds and 0.112 px on seed 5 (fx -0.033 %, ~3.5 of its "
-        "1-sigma 0.0093 %); the rational's is 0.07-0.09 px on two seeds and 0.22-12 px on three: "
-        "its 8-coefficient ratio is nearly degenerate and extrapolates wildly into the last ~5 % "
-        "of the radius, which no ChArUco corner reaches (a corner needs both neighbouring markers "
-        "whole, so none lies within a square of the rim). The rendered seed 1 is 0.024 / 0.062 px "
-        "(the rational's worst grid point there is 1.4 px off). The result's extrapolation "
-        "report warns for the rational on all five seeds (test_extrapolation_is_reported). "
-        "A Tikhonov prior on k3 and k6 (sigma 0.1 at the data's rim) brought the rational to "
-        "0.023-0.060 px but biased a pure polynomial lens by 0.13-0.22 px noise-free, so it is "
-        "not used."
+        "image is 0.013-0.058 px rms on four seeds and 0.112 px on seed 5, where fx and fy are "
+        "both -0.033 % (about 3.5 of its 1-sigma 0.0093 %); OpenCV's solve is converged there "
+        "(restarts, from the truth too, give the same rms to 1e-15). Its k3 is needed (F-test "
+        "p < 1e-10 on every seed); holding it at 0 makes the projection worse (0.07-0.11 px)."
     ),
 )
-@pytest.mark.parametrize("model", ["pinhole", "rational"])
-def test_projection_over_full_image_all_seeds(model: str) -> None:
-    """Acceptance 1's projection bound (0.1 px rms over the full image) on seeds 1-5."""
-    worst = max(_acceptance_errors(*_synthetic(model, s))["projection"] for s in SYNTHETIC_SEEDS)
-    assert worst < 0.1, f"worst projection rms {worst:.3f} px"
+def test_projection_over_full_image_all_seeds() -> None:
+    """Acceptance 1's projection bound (0.1 px rms over the full image) for the pinhole on
+    seeds 1-5."""
+    errs = [_acceptance_errors(*_synthetic("pinhole", s))["projection"] for s in SYNTHETIC_SEEDS]
+    assert max(errs) < 0.1, f"projection rms per seed {[round(e, 3) for e in errs]} px"
 
 
 @pytest.mark.parametrize("model", MODELS)
 def test_extrapolation_is_reported(model: str) -> None:
     """The result says how far the data reach and how uncertain the projection at the image
-    corners is. On seeds 1-5 the pinhole's and fisheye's corner 1-sigma is 0.17-0.25 px and
-    they do not warn; the rational's is 0.8-1600 px (its 8 coefficients are not pinned in the
-    last ~5 % of the radius, where seeds 1, 2, 4 miss the true projection by 0.2-12 px) and it
-    warns on every seed, twice (also not one-to-one out to the corner) on seeds 2 and 4."""
+    corners is: with the recommended capture (seeds 1-5) the data reach 93-95 % of the corner
+    radius, the fitted lens is one-to-one out to the corners and its projection there is known
+    to 0.17-0.26 px (1-sigma), so nothing is warned."""
     for seed in SYNTHETIC_SEEDS:
         x = _synthetic(model, seed)[1].extrapolation
         assert 0.9 < x.fraction < 1.0
         assert x.data_radius_px < x.corner_radius_px
-        if model == "rational":
-            assert x.corner_sigma_px > 0.5
-            assert any("extrapolated" in w for w in x.warnings)
-        else:
-            assert x.monotonic and x.corner_sigma_px < 0.5 and not x.warnings
+        assert x.monotonic and x.corner_sigma_px < 0.5 and not x.warnings
+
+
+def test_extrapolation_warns_when_the_data_miss_the_rim() -> None:
+    """Only the corners within 55 % of the corner radius kept: the projection at the image
+    corners is extrapolated, and the result says so instead of looking perfect."""
+    dets, cam = synthetic_intrinsics_detections(1, "pinhole", (1280, 720), NOISE_PX)
+    centre = np.array([cam.cx, cam.cy])
+    rim = float(np.hypot(cam.cx, cam.cy))
+    inner = []
+    for d in dets:
+        keep = np.linalg.norm(d.corners_px - centre, axis=1) < 0.55 * rim
+        if keep.sum() >= 40:
+            inner.append(
+                CharucoDetection(
+                    ids=d.ids[keep],
+                    corners_px=d.corners_px[keep],
+                    n_markers=0,
+                    image_size=d.image_size,
+                )
+            )
+    frames = CharucoFrames(
+        indices=tuple(range(len(inner))),
+        names=tuple(f"v{i}" for i in range(len(inner))),
+        detections=tuple(inner),
+        dropped=(),
+        image_size=(1280, 720),
+    )
+    x = calibrate_intrinsics(frames, INTRINSICS_SPEC, "pinhole").extrapolation
+    assert x.fraction < 0.6
+    assert x.corner_sigma_px > 0.5
+    assert any("extrapolated" in w for w in x.warnings)
+
+
+def test_rational_frees_its_r6_terms_when_the_data_need_them() -> None:
+    """A lens with a strong r^6 denominator term (k6 = -0.4): the F-test keeps all 8
+    coefficients, and the lens is still reproduced within 0.1 px over the image (measured
+    0.048 px; the simulator's own rational lens is fitted with k3 = k6 = 0, p 0.03-0.67)."""
+    base = camera_model("rational", (1280, 720))
+    dist = np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.2, 0.0, -0.4])
+    lens = CameraModel(model="rational", width=1280, height=720, K=base.K, dist=dist)
+    dets, cam = synthetic_intrinsics_detections(1, "rational", (1280, 720), NOISE_PX, lens=lens)
+    frames = CharucoFrames(
+        indices=tuple(range(len(dets))),
+        names=tuple(f"v{i}" for i in range(len(dets))),
+        detections=tuple(dets),
+        dropped=(),
+        image_size=(1280, 720),
+    )
+    r = calibrate_intrinsics(frames, INTRINSICS_SPEC, "rational")
+    assert r.model_selection is not None
+    assert r.model_selection["fixed_at_zero"] == [] and r.model_selection["p_value"] < 1e-3
+    assert r.std_devs["k6"] > 0.0
+    _assert_acceptance(_acceptance_errors(cam, r))
 
 
 def test_outlier_view_is_rejected() -> None:

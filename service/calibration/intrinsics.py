@@ -371,7 +371,7 @@ def _fit_selected(
     full = _fit(model, obj, img, size)
     reduced = _fit(model, obj, img, size, RATIONAL_OPTIONAL)
     q = len(RATIONAL_OPTIONAL)
-    F = max(reduced.rss - full.rss, 0.0) / q / (full.rss / full.dof)
+    F = max(reduced.rss - full.rss, 0.0) / q / max(full.rss / full.dof, 1e-300)
     p = float(f_dist.sf(F, q, full.dof))
     keep_full = p < RATIONAL_F_ALPHA
     chosen = full if keep_full else reduced

@@ -88,12 +88,14 @@ class _Sampler:
 
     def __init__(self, last: dict[tuple[str, str], float]) -> None:
         self._last = dict(last)
+        self._highest = dict(last)  # the latest timestamp ever kept (a reset lowers _last only)
         self._lock = threading.Lock()
 
     def merge(self, last: dict[tuple[str, str], float]) -> None:
         with self._lock:
             for k, t in last.items():
                 self._last[k] = max(t, self._last.get(k, t))
+                self._highest[k] = max(t, self._highest.get(k, t))
 
     def wants(self, key: tuple[str, str], t_s: float, hz: float) -> bool:
         with self._lock:
@@ -101,17 +103,19 @@ class _Sampler:
         period = 1.0 / hz
         return last is None or t_s < last - period or t_s - last >= 0.9 * period
 
-    def not_after_last(self, key: tuple[str, str], t_s: float) -> bool:
-        """Whether ``t_s`` is not later than the last kept timestamp (or none was kept)."""
+    def not_after_highest(self, key: tuple[str, str], t_s: float) -> bool:
+        """Whether ``t_s`` is not later than every timestamp kept so far (or none is known): a
+        frame that was queued before has such a timestamp."""
         with self._lock:
-            last = self._last.get(key)
-        return last is None or t_s <= last
+            highest = self._highest.get(key)
+        return highest is None or t_s <= highest
 
     def kept(self, key: tuple[str, str], t_s: float) -> None:
         with self._lock:
             last = self._last.get(key)
             if last is None or t_s > last or t_s < last - 1.0:
                 self._last[key] = t_s
+            self._highest[key] = max(t_s, self._highest.get(key, t_s))
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -185,6 +189,7 @@ class _GroupCommit:
             self._insert(batch)
         except IntegrityError:
             for p in batch:
+                p.error = None  # the batch attempt's (an episode not found yet) is stale now
                 try:
                     self._insert([p])
                 except BaseException as e:  # handed to its caller
@@ -371,24 +376,30 @@ class Pipeline:
                 details={"timestamp": str(meta.timestamp)},
             )
         head = image_header(data, max_side_px=self.settings.ingest.max_image_side_px)
-        gray: Gray | None = None
-        if self.collectors is not None and self.collectors.wants(rig_id, cam.id, meta.timestamp):
-            gray = decode_gray(data)
-            self.collectors.offer(rig_id, cam.id, meta.timestamp, gray)
         uid = meta.frame_id or uuid.uuid4().hex
         key = (rig_id, cam.id)
-        # A resent frame (same frame_id) is answered as it was the first time: a queued one
-        # fails the row's unique key in the group commit below; one the sampler turns away
-        # is looked up, but only when its timestamp is not past every kept one (a frame that
-        # was queued has such a timestamp), so the usual turned-away frame costs no query.
-        if not self._sampler.wants(key, meta.timestamp, rig.monitoring.sample_hz):
-            if meta.frame_id is not None and self._sampler.not_after_last(key, meta.timestamp):
-                with self.db.connection(write=False) as conn:
-                    if FrameIndex(conn).uid_seen(rig_id, meta.frame_id):
-                        return FrameAck(frame_id=uid, status="queued")
+        # A resent frame (same frame_id) gets the answer its first copy got, before anything
+        # else happens to it. Only a frame whose timestamp is not past every kept one can have
+        # been queued, so a new frame in time order costs no query; two copies racing each
+        # other are caught by the row's unique key in the commit below.
+        if meta.frame_id is not None and self._sampler.not_after_highest(key, meta.timestamp):
+            with self.db.connection(write=False) as conn:
+                if FrameIndex(conn).uid_seen(rig_id, meta.frame_id):
+                    return FrameAck(frame_id=uid, status="queued")
+        collecting = self.collectors is not None and self.collectors.wants(
+            rig_id, cam.id, meta.timestamp
+        )
+        sampled = self._sampler.wants(key, meta.timestamp, rig.monitoring.sample_hz)
+        if not collecting and not sampled:
             return FrameAck(frame_id=uid, status="sampled_out")
-        if gray is None:
-            check_integrity(data, head)  # the worker decodes
+        check_integrity(data, head)  # a truncated JPEG would still decode
+        gray: Gray | None = None
+        if collecting:
+            assert self.collectors is not None
+            gray = decode_gray(data)
+            self.collectors.offer(rig_id, cam.id, meta.timestamp, gray)
+        if not sampled:
+            return FrameAck(frame_id=uid, status="sampled_out")
         self._reserve()
         try:
             rel = self.spool.write_file(rig_id, cam.id, data, head.ext)
@@ -404,12 +415,20 @@ class Pipeline:
                         media_type=head.media_type,
                     )
                 )
-            except IntegrityError:
+            except IntegrityError as e:
                 # a resent frame_id, or the same one twice at once: its first copy is queued
                 self.spool.delete(rel)
                 with self.db.connection(write=False) as conn:
                     if not FrameIndex(conn).uid_seen(rig_id, uid):
-                        raise  # another constraint: not a duplicate, never "queued"
+                        # another constraint: not a duplicate, never "queued"
+                        log.error(
+                            "the database refused frame %s of %s/%s: %s",
+                            uid,
+                            rig_id,
+                            cam.id,
+                            e.orig,
+                        )
+                        raise
                 self._release()
                 return FrameAck(frame_id=uid, status="queued")
             except BaseException:

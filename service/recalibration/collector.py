@@ -86,8 +86,10 @@ class CollectionWindow:
             return False
         if self.until_s is not None and timestamp_s > self.until_s:
             return False
+        if any(f.timestamp_s == timestamp_s for f in kept):
+            return False  # the same frame again (a resend)
         if self.frames_per_pose is None or len(kept) < self.frames_per_pose:
-            return not any(f.timestamp_s == timestamp_s for f in kept)
+            return True
         return timestamp_s < kept[-1].timestamp_s
 
     def _add(self, frame: CollectedFrame) -> None:

@@ -140,6 +140,28 @@ def test_bad_input_is_refused_clearly_and_the_pipeline_keeps_analysing(
         content=chunks(),
     )
     _error(r, 413, "payload_too_large")
+    # a body cut off before its closing boundary, and a boundary longer than the parser takes
+    whole = (
+        b'--xyz\r\nContent-Disposition: form-data; name="meta"\r\n\r\n' + json.dumps(meta).encode()
+    )
+    whole += b'\r\n--xyz\r\nContent-Disposition: form-data; name="image"; filename="f"\r\n'
+    whole += b"Content-Type: image/png\r\n\r\n" + png + b"\r\n--xyz--\r\n"
+    for body, boundary in ((whole[: len(whole) // 2], "xyz"), (whole, "b" * 300)):
+        r = http.post(
+            f"/v1/rigs/{R.RIG}/frames",
+            headers={
+                **R.auth("ingest"),
+                "Content-Type": f"multipart/form-data; boundary={boundary}",
+            },
+            content=body,
+        )
+        _error(r, 422, "bad_input")
+    r = http.post(
+        f"/v1/rigs/{R.RIG}/frames",
+        headers={**R.auth("ingest"), "Content-Type": "multipart/form-data; boundary=xyz"},
+        content=whole,
+    )
+    assert r.status_code == 202, r.text  # the same body whole is taken
     # an image side over the limit, found in the header (a 9000 px wide PNG)
     wide = cv2.imencode(".png", np.zeros((8, 9000), np.uint8))[1].tobytes()
     _error(post(http, meta, wide), 413)
@@ -174,6 +196,36 @@ def test_frame_id_is_idempotent_and_sampling_goes_by_timestamps(
     assert post(http, {"camera_id": "wrist", "timestamp": T0 + 0.3}, png).json()["status"] == (
         "queued"
     )
+
+
+def test_a_resent_frame_gets_its_first_answer_even_with_the_queue_full(
+    tmp_path: Path, clock: Any
+) -> None:
+    """A capture worker resending its backlog after a timeout: frames already queued are
+    answered ``queued`` again (not 429, not a second row), also after the robot clock went
+    back; a sampled-out frame resent at once is sampled out again."""
+    d = _daemon(tmp_path, clock, queue_size=3)
+    try:
+        http = TestClient(d.app, raise_server_exceptions=False)  # no lifespan: the queue fills
+        png = R.fixed_png()
+
+        def send(t: float, fid: str) -> str:
+            r = post(http, {"camera_id": "fixed", "timestamp": T0 + t, "frame_id": fid}, png)
+            assert r.status_code in (202, 429), r.text
+            return str(r.json()["status"]) if r.status_code == 202 else "429"
+
+        assert send(0.0, "a") == "queued"
+        assert send(0.1, "a-skip") == "sampled_out"
+        assert send(0.1, "a-skip") == "sampled_out"  # resent before time moved on
+        assert send(1.0, "b") == "queued"
+        assert send(-50.0, "c") == "queued"  # the robot clock went back: sampling starts over
+        assert send(2.0, "full") == "429"  # three queued: the queue is full
+        assert [send(0.0, "a"), send(1.0, "b"), send(-50.0, "c")] == ["queued"] * 3
+        assert d.pipeline is not None and d.pipeline.pending == 3
+        with d.db.read() as uow:
+            assert len(uow.frames.queued()) == 3
+    finally:
+        d.close()
 
 
 def test_a_full_queue_answers_429_with_retry_after(tmp_path: Path, clock: Any) -> None:

@@ -93,16 +93,23 @@ class _Parts:
         self.parts: list[tuple[str | None, list[bytes]]] = []  # (name, chunks)
         self._header = bytearray()
         self._value = bytearray()
-        self._parser = MultipartParser(
-            boundary,
-            {
-                "on_part_begin": self._part_begin,
-                "on_header_field": self._header_field,
-                "on_header_value": self._header_value,
-                "on_header_end": self._header_end,
-                "on_part_data": self._part_data,
-            },
-        )
+        self._open = False  # a part began and has not ended
+        self._ended = False  # the closing boundary was read
+        try:
+            self._parser = MultipartParser(
+                boundary,
+                {
+                    "on_part_begin": self._part_begin,
+                    "on_header_field": self._header_field,
+                    "on_header_value": self._header_value,
+                    "on_header_end": self._header_end,
+                    "on_part_data": self._part_data,
+                    "on_part_end": self._part_end,
+                    "on_end": self._end,
+                },
+            )
+        except FormParserError as e:  # e.g. a boundary longer than the parser takes
+            raise _unreadable(str(e)) from None
 
     def feed(self, chunk: bytes) -> None:
         try:
@@ -115,6 +122,8 @@ class _Parts:
             self._parser.finalize()
         except FormParserError as e:
             raise _unreadable(str(e)) from None
+        if self._open or not self._ended:
+            raise _unreadable("it ends before its closing boundary: the upload was cut off")
         out: dict[str, list[bytes]] = {}
         for name, chunks in self.parts:
             if name is not None:
@@ -125,6 +134,13 @@ class _Parts:
         if len(self.parts) >= _MAX_PARTS:
             raise BadInput("the multipart body has too many parts; send meta and image only")
         self.parts.append((None, []))
+        self._open = True
+
+    def _part_end(self) -> None:
+        self._open = False
+
+    def _end(self) -> None:
+        self._ended = True
 
     def _header_field(self, data: bytes, start: int, end: int) -> None:
         self._header += data[start:end]

@@ -53,8 +53,9 @@ class FrameIndex:
         self.conn = conn
 
     def add_many(self, rows: Sequence[Mapping[str, object]]) -> list[int]:
-        """Insert frame rows (column name -> value, as :meth:`FrameRepository.add` takes them)
-        in one statement; their ids, in the order given."""
+        """Insert frame rows (column name -> value, as :meth:`FrameRepository.add` takes them);
+        their ids, in the order given (one INSERT ... RETURNING for all on PostgreSQL; SQLite
+        takes them a row at a time, in the same transaction)."""
         if not rows:
             return []
         return [int(pk) for pk in self.conn.execute(_INSERT_FRAMES, list(rows)).scalars()]

@@ -356,7 +356,9 @@ class EpisodeAnalyzer:
         now_s = self.clock()
         now = datetime.fromtimestamp(now_s, UTC)
         with self.db.write() as uow:
-            states = uow.robot_states.delete_older_than(ing.retention_days * 86400.0)
+            states = uow.robot_states.delete_received_before(
+                now - timedelta(days=ing.retention_days)
+            )
             dets = uow.detections.delete_before(now - timedelta(days=ing.retention_days))
             images = uow.frames.expired_images(now - timedelta(days=ing.image_retention_days))
             uow.frames.forget_images([pk for pk, _ in images])

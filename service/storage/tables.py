@@ -233,6 +233,7 @@ class RobotState(Base):
     __table_args__ = (
         Index("ix_robot_states_rig_ts", "rig_id", "timestamp"),
         Index("ix_robot_states_episode", "episode_pk"),
+        Index("ix_robot_states_received", "received_at"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
@@ -243,6 +244,8 @@ class RobotState(Base):
     timestamp: Mapped[float] = mapped_column(Float)
     T_base_ee: Mapped[list[list[float]]] = mapped_column(Json)
     links: Mapped[dict[str, Any] | None] = mapped_column(Json, nullable=True)
+    #: when the service stored it (wall clock): retention goes by this, not by robot time
+    received_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
 
 class Metric(Base):

@@ -46,7 +46,7 @@ class UnitOfWork:
         self.jobs = JobRepository(session, self.rigs, clock)
         self.frames = FrameRepository(session)
         self.detections = DetectionRepository(session)
-        self.robot_states = RobotStateRepository(session)
+        self.robot_states = RobotStateRepository(session, clock)
         self.metrics = MetricRepository(session)
         self.status = StatusRepository(session)
         self.observability = ObservabilityReader(session)

@@ -227,11 +227,10 @@ def test_detections_states_metrics_and_references(migrated_db: Any) -> None:
         assert got_refs[(0, "fixed")].n_frames == 9
         assert np.allclose(got_refs[(0, "fixed")].T_base_tag, ref.T_base_tag)
         assert uow.status.running_recalibration(RIG) is None
-    # retention: states by robot time back from the rig's newest (T0 + 4), whatever the robot
-    # clock's epoch; detections by when they were stored
+    # retention: states and detections by when they were stored, whatever the robot clock's
+    # epoch (a robot that counts from boot, or reboots)
     with db.write() as uow:
-        assert uow.robot_states.delete_older_than(10.0) == 0
-        assert uow.robot_states.delete_older_than(2.0) == 2  # T0 and T0 + 1
-        assert uow.robot_states.delete_older_than(0.0) == 2  # all but the newest
+        assert uow.robot_states.delete_received_before(_now(db) - timedelta(days=1)) == 0
+        assert uow.robot_states.delete_received_before(_now(db) + timedelta(seconds=1)) == 5
         assert uow.detections.delete_before(_now(db) - timedelta(days=1)) == 0
         assert uow.detections.delete_before(_now(db) + timedelta(seconds=1)) == 1

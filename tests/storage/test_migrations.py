@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sqlite3
 
+import numpy as np
 import pytest
 from sqlalchemy import inspect, text
 
@@ -99,5 +100,33 @@ def test_every_revision_steps_up_and_down(tmp_path) -> None:
         for prev in [*reversed(revs[:-1]), None]:
             downgrade(db.engine, prev or "base")
             assert current_revision(db.engine) == prev
+    finally:
+        db.dispose()
+
+
+def test_robot_states_stored_before_0005_are_kept_a_full_retention_span(db_url: str) -> None:
+    """0005 stamps existing robot states as received at the upgrade, so the first retention
+    sweep after it keeps them (it goes by when states were received, not by robot time)."""
+    from datetime import UTC, datetime, timedelta
+
+    db = Database(db_url, clock=lambda: datetime.now(UTC).timestamp())
+    try:
+        upgrade(db.engine, "0004")
+        rigs, states = Base.metadata.tables["rigs"], Base.metadata.tables["robot_states"]
+        t = datetime.now(UTC)
+        with db.engine.begin() as conn:  # only the columns 0004 has
+            conn.execute(
+                rigs.insert().values(
+                    id="r", robot_adapter="none", in_config=True, created_at=t, updated_at=t
+                )
+            )
+            conn.execute(
+                states.insert().values(rig_id="r", timestamp=12.5, T_base_ee=np.eye(4).tolist())
+            )
+        upgrade(db.engine)
+        now = datetime.now(UTC)
+        with db.write() as uow:
+            assert uow.robot_states.delete_received_before(now - timedelta(days=1)) == 0
+            assert uow.robot_states.delete_received_before(now + timedelta(minutes=1)) == 1
     finally:
         db.dispose()

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from datetime import UTC, datetime
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sqlalchemy import Text, cast, delete, func, insert, select
+from sqlalchemy import Text, cast, delete, insert, select
 from sqlalchemy.orm import Session
 
 from service.storage.tables import RobotState
@@ -17,14 +18,19 @@ Array = NDArray[np.float64]
 
 
 class RobotStateRepository:
-    def __init__(self, session: Session) -> None:
+    def __init__(self, session: Session, clock: Callable[[], float]) -> None:
         self.s = session
+        self.clock = clock
 
     def add_many(self, rig_id: str, rows: Sequence[dict[str, Any]]) -> int:
-        """``rows``: ``{"timestamp", "T_base_ee" (4x4 list), "links", "episode_pk"}`` each."""
+        """``rows``: ``{"timestamp", "T_base_ee" (4x4 list), "links", "episode_pk"}`` each;
+        stamped with when they were received."""
         if not rows:
             return 0
-        self.s.execute(insert(RobotState), [{"rig_id": rig_id, **r} for r in rows])
+        now = datetime.fromtimestamp(self.clock(), UTC)
+        self.s.execute(
+            insert(RobotState), [{"rig_id": rig_id, "received_at": now, **r} for r in rows]
+        )
         return len(rows)
 
     def between(self, rig_id: str, t0_s: float, t1_s: float) -> tuple[Array, Array]:
@@ -53,20 +59,8 @@ class RobotStateRepository:
             return None
         return np.asarray(T[int(np.argmin(np.abs(t - t_s)))])
 
-    def delete_older_than(self, span_s: float) -> int:
-        """Retention: each rig's states more than ``span_s`` older than its newest one.
-
-        Measured in the rig's own robot time, so it holds whatever that clock's epoch is (a
-        robot that counts from its boot, not from 1970); returns how many went."""
-        newest = self.s.execute(
-            select(RobotState.rig_id, func.max(RobotState.timestamp)).group_by(RobotState.rig_id)
-        ).all()
-        n = 0
-        for rig_id, t_max in newest:
-            res = self.s.execute(
-                delete(RobotState).where(
-                    RobotState.rig_id == rig_id, RobotState.timestamp < float(t_max) - span_s
-                )
-            )
-            n += int(getattr(res, "rowcount", 0) or 0)
-        return n
+    def delete_received_before(self, before: datetime) -> int:
+        """Retention: states received before ``before`` (wall clock, like detections), so it
+        holds whatever the robot clock's epoch is, across robot reboots too."""
+        res = self.s.execute(delete(RobotState).where(RobotState.received_at < before))
+        return int(getattr(res, "rowcount", 0) or 0)

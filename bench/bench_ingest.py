@@ -302,6 +302,7 @@ def _http_rate(
             server.stop()
     return {
         "rate": acked / dt,
+        "queued_rate": counts["queued"] / dt,
         "acked": acked,
         "server_cpu_ms": 1000 * (user + system) / max(acked, 1),
         "server_sys_ms": 1000 * system / max(acked, 1),
@@ -424,7 +425,8 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
             "frames/s",
             f"the 6-camera 720p rig at 30 FPS (2 wrist, 4 fixed; PNGs {size_kb:.0f} KB), "
             f"sample_hz 5, calwatch serve with its detection pool on the same cores: "
-            f"{rig['queued']} queued + {rig['sampled_out']} sampled out, {rig['refused']} "
+            f"{rig['queued']} queued ({rig['queued_rate']:.0f}/s, each spooled and committed) + "
+            f"{rig['sampled_out']} sampled out, {rig['refused']} "
             f"refused, {rig['processed']} detected meanwhile; daemon CPU "
             f"{rig['server_cpu_ms']:.1f} ms/frame; target 200",
         )

@@ -197,7 +197,26 @@ def report_json(d: ReportData) -> dict[str, Any]:
 
 def intrinsics_report(r: IntrinsicsResult, camera_id: str) -> ReportData:
     """ReportData of an intrinsics solve."""
-    unc = {k: (v, "px" if k in ("fx", "fy", "cx", "cy") else "") for k, v in r.std_devs.items()}
+    fixed = set(r.model_selection["fixed_at_zero"]) if r.model_selection else set()
+    unc = {
+        k: (v, "px" if k in ("fx", "fy", "cx", "cy") else "")
+        for k, v in r.std_devs.items()
+        if k not in fixed  # held at 0, not known exactly: listed in the summary instead
+    }
+    x = r.extrapolation
+    extra: dict[str, Any] = {
+        "data_reach": f"{x.data_radius_px:.0f} of {x.corner_radius_px:.0f} px from the "
+        "principal point to the image corners",
+        "corner_projection_sigma_px": x.corner_sigma_px,
+        "warnings": list(x.warnings),
+    }
+    if r.model_selection:
+        ms = r.model_selection
+        extra["held_at_zero"] = (
+            f"{', '.join(ms['fixed_at_zero'])} (F-test p = {ms['p_value']:.3g})"
+            if ms["fixed_at_zero"]
+            else f"none: the data need all coefficients (F-test p = {ms['p_value']:.3g})"
+        )
     return ReportData(
         title=f"Intrinsics of {camera_id} ({r.camera.model})",
         summary={
@@ -210,6 +229,7 @@ def intrinsics_report(r: IntrinsicsResult, camera_id: str) -> ReportData:
             "coverage_fraction": r.coverage.fraction,
             "K": r.camera.K.tolist(),
             "dist": r.camera.dist.tolist(),
+            **extra,
         },
         per_view_rms_px={camera_id: (r.names, r.per_view_rms_px)},
         residuals_px={camera_id: np.concatenate(r.residuals_px)},

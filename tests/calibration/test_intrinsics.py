@@ -411,3 +411,18 @@ def test_wrong_board_says_so() -> None:
     )
     with pytest.raises(NotEnoughViews, match="2 usable views"):
         calibrate_intrinsics(frames, wrong, "pinhole")
+
+
+def test_the_report_says_which_coefficients_were_held_and_how_far_the_data_reach() -> None:
+    from service.calibration.report import intrinsics_report, render_html, report_json
+
+    data = intrinsics_report(_synthetic("rational", 1)[1], "overhead")
+    doc = report_json(data)
+    assert doc["summary"]["held_at_zero"].startswith("k3, k6 (F-test p = ")
+    assert "k3" not in doc["uncertainties"] and "k6" not in doc["uncertainties"]
+    assert "k4" in doc["uncertainties"]
+    assert (
+        doc["summary"]["warnings"] == []
+        and "px from the principal point" in (doc["summary"]["data_reach"])
+    )
+    assert "held_at_zero" in render_html(data)

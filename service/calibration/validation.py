@@ -78,7 +78,8 @@ class ValidationReport:
         return {"passed": self.passed, "checks": [c.to_json() for c in self.checks]}
 
 
-def _check(name: str, cam: str | None, value: float, limit: float, unit: str) -> Check:
+def check(name: str, cam: str | None, value: float, limit: float, unit: str) -> Check:
+    """A check that passes when ``value`` is finite and below ``limit``."""
     return Check(
         name=name,
         camera_id=cam,
@@ -142,7 +143,7 @@ def validate_rig(
         mm = np.concatenate(e_m) * 1000.0
         all_px.append(px)
         checks.append(
-            _check(
+            check(
                 "heldout_reprojection_rms",
                 cid,
                 float(np.sqrt(np.mean(px**2))),
@@ -151,7 +152,7 @@ def validate_rig(
             )
         )
         checks.append(
-            _check("heldout_reprojection_mm", cid, float(np.mean(mm)), th.heldout_mm, "mm")
+            check("heldout_reprojection_mm", cid, float(np.mean(mm)), th.heldout_mm, "mm")
         )
     # cross-camera consistency
     by_pose: dict[int, list[RigView]] = {}
@@ -174,14 +175,14 @@ def validate_rig(
             old = worst.get((a, b), (0.0, 0.0))
             worst[(a, b)] = (max(old[0], dt), max(old[1], dr))
     for (a, b), (dt, dr) in sorted(worst.items()):
-        checks.append(_check("consistency_translation", f"{a}/{b}", dt, th.consistency_mm, "mm"))
-        checks.append(_check("consistency_rotation", f"{a}/{b}", dr, th.consistency_deg, "deg"))
+        checks.append(check("consistency_translation", f"{a}/{b}", dt, th.consistency_mm, "mm"))
+        checks.append(check("consistency_rotation", f"{a}/{b}", dr, th.consistency_deg, "deg"))
     if all_px:
         px = np.concatenate(all_px)
         checks.append(
-            _check("robot_projection_mean", None, float(px.mean()), th.projection_mean_px, "px")
+            check("robot_projection_mean", None, float(px.mean()), th.projection_mean_px, "px")
         )
         checks.append(
-            _check("robot_projection_max", None, float(px.max()), th.projection_max_px, "px")
+            check("robot_projection_max", None, float(px.max()), th.projection_max_px, "px")
         )
     return ValidationReport(checks=tuple(checks))

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from service.alerts.episode_alerts import record_recalibration_failed
 from service.calibration.model import PARENT_BASE, PARENT_EE, CameraCalibration
-from service.calibration.validation import Check
+from service.calibration.validation import Check, check
 from service.errors import CalwatchError
 from service.geometry import invert, rotation_angle_rad
 from service.monitoring.wrist import align_clock
@@ -90,17 +90,6 @@ def positions(poses: Sequence[Array], n: int = POSITIONS) -> list[Array]:
         out.append(interpolate_T(a, b, 0.5 + 0.1 * (k // len(poses))))
         k += 1
     return out[:n]
-
-
-def _check(name: str, cam: str | None, value: float, limit: float, unit: str) -> Check:
-    return Check(
-        name=name,
-        camera_id=cam,
-        value=float(value),
-        threshold=float(limit),
-        unit=unit,
-        passed=bool(math.isfinite(value) and value < limit),
-    )
 
 
 def _board_in_base(
@@ -278,14 +267,12 @@ class _Validation:
             ]
             pair = f"{a}/{b}"
             checks.append(
-                _check(
+                check(
                     "consistency_translation", pair, float(np.median(dt)), th.consistency_mm, "mm"
                 )
             )
             checks.append(
-                _check(
-                    "consistency_rotation", pair, float(np.median(dr)), th.consistency_deg, "deg"
-                )
+                check("consistency_rotation", pair, float(np.median(dr)), th.consistency_deg, "deg")
             )
         # 2. robot projection
         projection: dict[str, dict[str, Any]] = {}
@@ -321,7 +308,7 @@ class _Validation:
             if errs is not None:
                 projection[cid].update({"mean_px": float(errs.mean()), "max_px": float(errs.max())})
                 checks.append(
-                    _check(
+                    check(
                         "robot_projection_mean",
                         cid,
                         float(errs.mean()),
@@ -383,7 +370,7 @@ class _Validation:
             }
             if m.value is not None:
                 checks.append(
-                    _check("temporal_offset", cid, abs(m.value), th.temporal_offset_ms, "ms")
+                    check("temporal_offset", cid, abs(m.value), th.temporal_offset_ms, "ms")
                 )
         passed = bool(checks) and all(c.passed for c in checks)
         return {

@@ -126,24 +126,24 @@ def settings(
     return Settings.model_validate(doc)
 
 
+def camera_json(c: SimCamera, camera_id: str | None = None) -> dict[str, Any]:
+    """A scene camera as an import body's camera (under ``camera_id``, default its own)."""
+    return {
+        "camera_id": camera_id or c.camera_id,
+        "width": c.model.width,
+        "height": c.model.height,
+        "model": c.model.model,
+        "K": c.model.K.tolist(),
+        "dist": c.model.dist.tolist(),
+        "rms_px": 0.2,
+        "parent": c.parent,
+        "T_parent_camera": {"matrix": c.T_parent_camera.tolist()},
+    }
+
+
 def calibration_body() -> dict[str, Any]:
     """The nominal cameras of :func:`scene` as an import body (no tag references)."""
-    cams = []
-    for c in scene().cameras:
-        cams.append(
-            {
-                "camera_id": c.camera_id,
-                "width": c.model.width,
-                "height": c.model.height,
-                "model": c.model.model,
-                "K": c.model.K.tolist(),
-                "dist": c.model.dist.tolist(),
-                "rms_px": 0.2,
-                "parent": c.parent,
-                "T_parent_camera": {"matrix": c.T_parent_camera.tolist()},
-            }
-        )
-    return {"cameras": cams}
+    return {"cameras": [camera_json(c) for c in scene().cameras]}
 
 
 def fixed_png(t_s: float = 0.0, seed: int = 0, sc: Scene | None = None) -> bytes:

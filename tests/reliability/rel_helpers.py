@@ -103,22 +103,10 @@ def write_config(path: Path, doc: dict[str, Any]) -> Path:
 def calibration_body() -> dict[str, Any]:
     """Nominal calibration of the three cameras (the scene's models and mounts)."""
     sc = {c.camera_id: c for c in ingest_rig.scene().cameras}
-    cams = []
-    for cam, role in CAMERAS:
-        c = sc["fixed" if role == "fixed" else "wrist"]
-        cams.append(
-            {
-                "camera_id": cam,
-                "width": c.model.width,
-                "height": c.model.height,
-                "model": c.model.model,
-                "K": c.model.K.tolist(),
-                "dist": c.model.dist.tolist(),
-                "rms_px": 0.2,
-                "parent": c.parent,
-                "T_parent_camera": {"matrix": c.T_parent_camera.tolist()},
-            }
-        )
+    cams = [
+        ingest_rig.camera_json(sc["fixed" if role == "fixed" else "wrist"], cam)
+        for cam, role in CAMERAS
+    ]
     return {"cameras": cams}
 
 

@@ -26,9 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import socket
 import sqlite3
-import subprocess
 import sys
 import tempfile
 import threading
@@ -41,6 +39,10 @@ import cv2
 import httpx
 import numpy as np
 import psutil
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests" / "reliability"))
+
+import rel_helpers as rh
 
 from service.config import Settings, load_settings, nominal_cameras, nominal_tag_references
 from service.daemon import build
@@ -147,7 +149,7 @@ def _spool(pngs: list[bytes], n: int) -> list[dict[str, Any]]:
 _API_ONLY = (
     "import os, sys\n"
     "from service.daemon.composition import build_from_file, serve\n"
-    "serve(build_from_file(sys.argv[1], os.environ), port=int(sys.argv[2]), lifespan=False)\n"
+    "serve(build_from_file(sys.argv[1], os.environ), port=int(sys.argv[3]), lifespan=False)\n"
 )
 
 
@@ -170,49 +172,16 @@ def _config(tmp: Path, cameras: list[dict[str, Any]], *, sample_hz: float) -> Pa
     return path
 
 
-class _Server:
-    """A daemon process on a free port: ``calwatch serve``, or the API alone."""
-
-    def __init__(self, config: Path, *, detection: bool) -> None:
-        self.port = _free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        calwatch = str(Path(sys.executable).with_name("calwatch"))
-        serve = [calwatch, "serve", "--config", str(config), "--port", str(self.port)]
-        api_only = [sys.executable, "-c", _API_ONLY, str(config), str(self.port)]
-        cmd = serve if detection else api_only
-        self.log = config.with_suffix(".log").open("wb")
-        self.proc = subprocess.Popen(cmd, stdout=self.log, stderr=subprocess.STDOUT, cwd=ROOT)
-        deadline = time.monotonic() + 90
-        while True:
-            try:
-                if httpx.get(f"{self.url}/healthz", timeout=1.0).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if self.proc.poll() is not None or time.monotonic() > deadline:
-                self.stop()
-                raise RuntimeError(f"the daemon did not come up: {config.with_suffix('.log')}")
-            time.sleep(0.1)
-
-    def cpu_s(self) -> tuple[float, float]:
-        """User and system CPU seconds of the daemon so far."""
-        t = psutil.Process(self.proc.pid).cpu_times()
-        return float(t.user), float(t.system)
-
-    def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(timeout=10)
-        self.log.close()
+def _server(config: Path, *, detection: bool) -> rh.Server:
+    """``calwatch serve`` on a free port, or (``detection`` False) the API alone."""
+    api_only = [sys.executable, "-c", _API_ONLY, str(config)]
+    return rh.Server(config, config.with_suffix(".log"), command=None if detection else api_only)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def _cpu_s(server: rh.Server) -> tuple[float, float]:
+    """User and system CPU seconds of the daemon so far."""
+    t = psutil.Process(server.proc.pid).cpu_times()
+    return float(t.user), float(t.system)
 
 
 def _http_rate(
@@ -231,7 +200,7 @@ def _http_rate(
     ids = [c["id"] for c in cameras]
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
-        server = _Server(_config(tmp, cameras, sample_hz=sample_hz), detection=detection)
+        server = _server(_config(tmp, cameras, sample_hz=sample_hz), detection=detection)
         try:
             http = httpx.Client(base_url=server.url, timeout=60, trust_env=False)
             settings = load_settings(tmp / "bench.yaml", {})
@@ -283,12 +252,12 @@ def _http_rate(
                             counts[key] += 1
                             latencies.append(time.perf_counter() - sent)
 
-            cpu0 = server.cpu_s()
+            cpu0 = _cpu_s(server)
             t0 = start[0] = time.perf_counter()
             with ThreadPoolExecutor(4) as pool:
                 list(pool.map(client, range(4)))
             dt = time.perf_counter() - t0
-            cpu1 = server.cpu_s()
+            cpu1 = _cpu_s(server)
             user, system = cpu1[0] - cpu0[0], cpu1[1] - cpu0[1]
             acked = counts["queued"] + counts["sampled_out"]
             processed = 0

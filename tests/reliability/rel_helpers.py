@@ -136,13 +136,22 @@ def frame_files(meta: dict[str, Any], png: bytes) -> dict[str, Any]:
 class Server:
     """``calwatch serve --config CONFIG`` in a subprocess, up once ``/healthz`` answers."""
 
-    def __init__(self, config: Path, log: Path, *, startup_timeout_s: float = 90.0) -> None:
+    def __init__(
+        self,
+        config: Path,
+        log: Path,
+        *,
+        startup_timeout_s: float = 90.0,
+        command: list[str] | None = None,
+    ) -> None:
+        """``command``: another daemon command line, which takes ``--port P`` at its end."""
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}"
         self.log_path = log
         self._log = log.open("ab")
+        argv = command or [str(CALWATCH), "serve", "--config", str(config)]
         self.proc = subprocess.Popen(
-            [str(CALWATCH), "serve", "--config", str(config), "--port", str(self.port)],
+            [*argv, "--port", str(self.port)],
             stdout=self._log,
             stderr=subprocess.STDOUT,
         )

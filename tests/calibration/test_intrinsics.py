@@ -183,6 +183,17 @@ def test_simulated_intrinsics(model: str) -> None:
         assert "model_selection" not in doc
 
 
+def _as_frames(dets: list[CharucoDetection]) -> CharucoFrames:
+    """Detections of 1280x720 views as the frames calibrate_intrinsics takes (none dropped)."""
+    return CharucoFrames(
+        indices=tuple(range(len(dets))),
+        names=tuple(f"v{i}" for i in range(len(dets))),
+        detections=tuple(dets),
+        dropped=(),
+        image_size=(1280, 720),
+    )
+
+
 SYNTHETIC_SEEDS = (1, 2, 3, 4, 5)
 _SYNTHETIC: dict[tuple[str, int], tuple[CameraModel, IntrinsicsResult]] = {}
 
@@ -192,13 +203,7 @@ def _synthetic(model: str, seed: int) -> tuple[CameraModel, IntrinsicsResult]:
     0.2 px noise, calibrated (cached for this module)."""
     if (model, seed) not in _SYNTHETIC:
         dets, cam = synthetic_intrinsics_detections(seed, model, (1280, 720), NOISE_PX)
-        frames = CharucoFrames(
-            indices=tuple(range(len(dets))),
-            names=tuple(f"v{i}" for i in range(len(dets))),
-            detections=tuple(dets),
-            dropped=(),
-            image_size=(1280, 720),
-        )
+        frames = _as_frames(dets)
         r = calibrate_intrinsics(frames, INTRINSICS_SPEC, model)  # type: ignore[arg-type]
         _SYNTHETIC[(model, seed)] = (cam, r)
     return _SYNTHETIC[(model, seed)]
@@ -269,13 +274,7 @@ def test_extrapolation_warns_when_the_data_miss_the_rim() -> None:
                     image_size=d.image_size,
                 )
             )
-    frames = CharucoFrames(
-        indices=tuple(range(len(inner))),
-        names=tuple(f"v{i}" for i in range(len(inner))),
-        detections=tuple(inner),
-        dropped=(),
-        image_size=(1280, 720),
-    )
+    frames = _as_frames(inner)
     x = calibrate_intrinsics(frames, INTRINSICS_SPEC, "pinhole").extrapolation
     assert x.fraction < 0.6
     assert x.corner_sigma_px > 0.5
@@ -290,13 +289,7 @@ def test_rational_frees_its_r6_terms_when_the_data_need_them() -> None:
     dist = np.array([0.2, 0.0, 0.0, 0.0, 0.0, 0.2, 0.0, -0.4])
     lens = CameraModel(model="rational", width=1280, height=720, K=base.K, dist=dist)
     dets, cam = synthetic_intrinsics_detections(1, "rational", (1280, 720), NOISE_PX, lens=lens)
-    frames = CharucoFrames(
-        indices=tuple(range(len(dets))),
-        names=tuple(f"v{i}" for i in range(len(dets))),
-        detections=tuple(dets),
-        dropped=(),
-        image_size=(1280, 720),
-    )
+    frames = _as_frames(dets)
     r = calibrate_intrinsics(frames, INTRINSICS_SPEC, "rational")
     assert r.model_selection is not None
     assert r.model_selection["fixed_at_zero"] == [] and r.model_selection["p_value"] < 1e-3

@@ -5,14 +5,19 @@ from __future__ import annotations
 import logging
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from service.cli._common import fail
-from service.config import Settings, load_settings
 from service.errors import CalwatchError
+
+if TYPE_CHECKING:
+    from service.config import Settings
 
 
 def settings_or_exit(path: Path) -> Settings:
     """The validated settings of ``path``; exit 2 with the key, value and why otherwise."""
+    from service.config import load_settings  # here: ``calwatch --help`` must not load it
+
     try:
         return load_settings(path, os.environ)
     except CalwatchError as e:

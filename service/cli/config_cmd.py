@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 
 from service.cli._common import fail
 from service.cli._daemon import settings_or_exit
-from service.config import Settings
 from service.errors import InvalidConfig
+
+if TYPE_CHECKING:
+    from service.config import Settings
 
 app = typer.Typer(no_args_is_help=True, help="Configuration files.")
 

@@ -1,4 +1,10 @@
-"""``calwatch calibrate intrinsics|handeye|stereo``: offline calibration from image files.
+"""``calwatch calibrate intrinsics|handeye|stereo``: offline calibration from captures.
+
+Inputs (see :mod:`service.cli.calibrate_inputs`): image files, directories, globs, video files,
+ROS 1/2 bags and MCAP files. ``--min-corner-fraction`` sets which frames are kept (the rest are
+dropped and listed); ``--inverted`` reads a white-on-black print, and a view with no marker is
+tried inverted on its own so the error can say the print looks inverted. Every warning the
+result holds is printed with the verdict.
 
 Exit codes: 0 success, 1 a calibration that ran but failed its quality gate (intrinsics rms
 above the suspect limit; hand-eye held-out errors over their limits; stereo square length off),
@@ -8,20 +14,36 @@ above the suspect limit; hand-eye held-out errors over their limits; stereo squa
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import typer
 
 from service.cli._common import EXIT_QUALITY, fail, write_atomic
+
+if TYPE_CHECKING:
+    from service.cli.calibrate_inputs import Frame, Sampling, Source
+    from service.vision.charuco import CharucoDetection
+    from service.vision.targets import CharucoSpec
 
 app = typer.Typer(
     no_args_is_help=True, help="Offline ChArUco calibration: intrinsics, hand-eye, stereo."
 )
 
 T = TypeVar("T")
+
+_INPUTS_HELP = (
+    "Image files, directories of images, quoted globs ('caps/*.png'), video files, "
+    "ROS 1 .bag, ROS 2 bag directories or .db3/.mcap files."
+)
+_FRACTION_HELP = "Frames showing fewer than this fraction of the board's corners are dropped."
+_INVERTED_HELP = "The board is printed white on black: invert each image before detection."
+_TOPIC_HELP = "Image topic of a bag or MCAP file (sensor_msgs/Image or CompressedImage)."
+_EVERY_HELP = "Of a video or bag, read every N-th frame."
+_FPS_HELP = "Of a video or bag, read F frames per second."
 
 
 @contextmanager
@@ -76,23 +98,9 @@ def _board(path: Path) -> Any:
         fail(f"board file {path}: {key}: {err['msg']}")
 
 
-def _image(path: Path) -> Any:
-    from service.errors import InvalidImage
-    from service.vision.charuco import decode_image
-
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        fail(f"image {path} does not exist")
-    except OSError as e:
-        fail(f"cannot read image {path}: {e}")
-    try:
-        return decode_image(data, name=str(path))
-    except InvalidImage as e:
-        fail(e.message)
-
-
-def _progress(items: Sequence[T], label: str, fn: Callable[[T], Any]) -> list[Any]:
+def _progress(
+    items: Iterable[T], label: str, fn: Callable[[T], Any], total: int | None
+) -> list[Any]:
     """Apply ``fn`` to every item with a rich progress bar on stderr (work over a second)."""
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -107,29 +115,16 @@ def _progress(items: Sequence[T], label: str, fn: Callable[[T], Any]) -> list[An
         console=console,
         transient=not console.is_terminal,
     ) as bar:
-        task = bar.add_task(label, total=len(items))
+        task = bar.add_task(label, total=total)
         for it in items:
             out.append(fn(it))
             bar.advance(task)
     return out
 
 
-def _pose_matrix(node: Any, where: str) -> Any:
-    import numpy as np
-
-    from service.geometry import GeometryError, validate_T
-
-    if isinstance(node, dict) and "matrix" in node:
-        node = node["matrix"]
-    try:
-        return validate_T(np.asarray(node, dtype=np.float64))
-    except (GeometryError, ValueError, TypeError) as e:
-        fail(f"{where}: T_base_ee must be {{matrix: 4x4 rigid transform}} ({e})")
-
-
 def _camera_file(path: Path) -> Any:
-    """A camera file in any of the three formats; a ROS file's odd camera_name falls back to
-    the file name as the id."""
+    """A camera file in any format the formats module reads; a ROS file's odd camera_name
+    falls back to the file name as the id."""
     import re
 
     from service.calibration.formats import load_camera_file
@@ -147,48 +142,208 @@ def _camera_file(path: Path) -> Any:
     raise AssertionError("unreachable")
 
 
+def _plain(x: Any) -> Any:
+    return json.loads(json.dumps(x))
+
+
+# --- reading and detecting -------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Seen:
+    """The board as detected in one frame; ``inverted_hint``: the frame shows no marker as read
+    but does when the opposite inversion is tried (the print's polarity is the other one)."""
+
+    name: str
+    timestamp_s: float | None
+    path: Path | None
+    det: CharucoDetection = field(repr=False)
+    inverted_hint: bool
+
+
+def _sampling(every: int, fps: float | None) -> Sampling:
+    from service.cli.calibrate_inputs import Sampling
+
+    with _bad_input():
+        return Sampling(every=every, fps=fps)
+    raise AssertionError("unreachable")
+
+
+def _sources(inputs: Sequence[str]) -> list[Source]:
+    from service.cli.calibrate_inputs import resolve_sources
+
+    with _bad_input():
+        return resolve_sources(inputs)
+    raise AssertionError("unreachable")
+
+
+def _detect_frames(
+    frames: Iterable[Frame], spec: CharucoSpec, inverted: bool, label: str, total: int | None
+) -> list[Seen]:
+    """Detect the board in every frame (read lazily); keep detections, not images."""
+    from service.vision.charuco import detect_charuco, looks_inverted
+
+    def one(f: Frame) -> Seen:
+        det = detect_charuco(f.image, spec, inverted=inverted)
+        hint = det.n_markers == 0 and looks_inverted(f.image, spec, inverted=inverted)
+        return Seen(
+            name=f.name, timestamp_s=f.timestamp_s, path=f.path, det=det, inverted_hint=hint
+        )
+
+    with _bad_input():
+        return _progress(frames, label, one, total)
+    raise AssertionError("unreachable")
+
+
+def _detect_sources(
+    sources: Sequence[Source],
+    spec: CharucoSpec,
+    *,
+    topic: str | None,
+    sampling: Sampling,
+    inverted: bool,
+) -> list[Seen]:
+    from service.cli.calibrate_inputs import count_hint, source_frames
+
+    out: list[Seen] = []
+    for s in sources:
+        if topic is not None and s.kind != "bag":
+            fail(f"--topic is for bags and MCAP files; {s.label} is not one")
+        total = count_hint(s)
+        label = f"detecting board ({s.label})" if len(sources) > 1 else "detecting board"
+        out.extend(
+            _detect_frames(
+                source_frames(s, topic=topic, sampling=sampling), spec, inverted, label, total
+            )
+        )
+    return out
+
+
+def _inversion_hint(inverted: bool) -> str:
+    if inverted:
+        return "it does without inversion: the print looks normal (black on white), drop --inverted"
+    return (
+        "the inverted image shows it: the print looks colour-inverted (white on black), "
+        "pass --inverted"
+    )
+
+
+def _drop_reason(s: Seen, spec: CharucoSpec, fraction: float, inverted: bool) -> str | None:
+    from service.vision.charuco import drop_reason
+
+    if s.inverted_hint:
+        return f"no {spec.dictionary} marker of the board found, but {_inversion_hint(inverted)}"
+    return drop_reason(s.det, spec, fraction)
+
+
+def _fail_if_inverted(seen: Sequence[Seen], n_kept: int, inverted: bool) -> None:
+    """Nothing usable and the frames look inverted: say that, not that the spec is wrong."""
+    hinted = sum(s.inverted_hint for s in seen)
+    if hinted and n_kept == 0:
+        fail(
+            f"no frame shows a marker of the board as read, but in {hinted} of {len(seen)} "
+            f"{_inversion_hint(inverted)}"
+        )
+
+
+def _check_fraction(fraction: float) -> None:
+    if not 0.0 < fraction <= 1.0:
+        fail(f"--min-corner-fraction must be above 0 and at most 1, got {fraction:g}")
+
+
+# --- warnings ------------------------------------------------------------------------------------
+
+
+def collect_warnings(doc: Any) -> list[str]:
+    """Every warning a result's JSON holds: the strings of any ``warnings`` list (or the
+    ``message`` of a warning object) and of any ``warning`` string, at any depth, in document
+    order, each once."""
+    out: list[str] = []
+
+    def walk(x: Any) -> None:
+        if isinstance(x, dict):
+            for k, v in x.items():
+                if k == "warnings" and isinstance(v, list):
+                    for w in v:
+                        if isinstance(w, str):
+                            out.append(w)
+                        elif isinstance(w, dict) and isinstance(w.get("message"), str):
+                            out.append(w["message"])
+                        else:
+                            walk(w)
+                elif k == "warning" and isinstance(v, str):
+                    out.append(v)
+                else:
+                    walk(v)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v)
+
+    walk(doc)
+    return [w for w in dict.fromkeys(out) if w.strip()]
+
+
+def _echo_warnings(doc: Any) -> None:
+    """Print every warning of ``doc`` under the verdict line (stdout, with it)."""
+    for w in collect_warnings(doc):
+        typer.echo(f"  warning: {w}")
+
+
+# --- intrinsics ----------------------------------------------------------------------------------
+
+
 @app.command("intrinsics")
 def intrinsics(
-    images: list[Path] = typer.Argument(..., help="ChArUco images (PNG, JPEG, ...)."),
+    inputs: list[str] = typer.Argument(..., help=_INPUTS_HELP, metavar="INPUTS..."),
     board: Path = typer.Option(..., "--board", help="BOARD.yaml: the rig config's board keys."),
     camera_id: str = typer.Option(..., "--camera-id", help="Id of the camera calibrated."),
     serial: str = typer.Option("", "--serial", help="Camera serial number."),
     model: str = typer.Option("pinhole", "--model", help="pinhole (5), rational (8), fisheye (4)."),
     out: Path = typer.Option(..., "--out", help="Where to write the calibration."),
-    fmt: str = typer.Option("calwatch", "--format", help="calwatch, ros or opencv."),
+    fmt: str = typer.Option("calwatch", "--format", help="Camera file format written."),
     report: Path | None = typer.Option(None, "--report", help="Also write an HTML report."),
+    topic: str | None = typer.Option(None, "--topic", help=_TOPIC_HELP),
+    every: int = typer.Option(1, "--every", help=_EVERY_HELP),
+    fps: float | None = typer.Option(None, "--fps", help=_FPS_HELP),
+    min_corner_fraction: float = typer.Option(0.5, "--min-corner-fraction", help=_FRACTION_HELP),
+    inverted: bool = typer.Option(False, "--inverted", help=_INVERTED_HELP),
 ) -> None:
-    """ChArUco intrinsics: frames with fewer than half the corners are dropped and listed."""
+    """ChArUco intrinsics: frames with too few corners are dropped and listed."""
     from service.calibration.formats import FORMATS, dump_camera, to_calwatch_yaml
-    from service.calibration.intrinsics import PARAM_NAMES, calibrate_intrinsics
+    from service.calibration.intrinsics import (
+        PARAM_NAMES,
+        IntrinsicsConfig,
+        calibrate_intrinsics,
+    )
     from service.calibration.model import ID_PATTERN
-    from service.vision.charuco import detect_charuco, drop_reason
+    from service.vision.charuco import CharucoFrames, DroppedFrame
 
     if model not in PARAM_NAMES:
         fail(f"--model must be pinhole, rational or fisheye, got {model!r}")
     if fmt not in FORMATS:
-        fail(f"--format must be calwatch, ros or opencv, got {fmt!r}")
+        fail(f"--format must be one of {', '.join(FORMATS)}, got {fmt!r}")
     if not ID_PATTERN.match(camera_id):
         fail(f"--camera-id {camera_id!r} must match {ID_PATTERN.pattern}")
+    _check_fraction(min_corner_fraction)
+    sampling = _sampling(every, fps)
     spec = _board(board)
-    imgs = _progress(images, "reading images", _image)
+    sources = _sources(inputs)
+    seen = _detect_sources(sources, spec, topic=topic, sampling=sampling, inverted=inverted)
+    kept, dropped, idx, names = [], [], [], []
+    size = None
+    for i, s in enumerate(seen):
+        why = _drop_reason(s, spec, min_corner_fraction, inverted)
+        if why is None and size is not None and s.det.image_size != size:
+            why = f"image size {s.det.image_size} differs from the first frame's {size}"
+        if why is not None:
+            dropped.append(DroppedFrame(index=i, name=s.name, reason=why))
+            continue
+        size = s.det.image_size
+        kept.append(s.det)
+        idx.append(i)
+        names.append(s.name)
+    _fail_if_inverted(seen, len(kept), inverted)
     with _bad_input():
-        from service.vision.charuco import CharucoFrames, DroppedFrame
-
-        dets = _progress(imgs, "detecting board", lambda im: detect_charuco(im, spec))
-        kept, dropped, idx, names = [], [], [], []
-        size = None
-        for i, (p, d) in enumerate(zip(images, dets, strict=True)):
-            why = drop_reason(d, spec, 0.5)
-            if why is None and size is not None and d.image_size != size:
-                why = f"image size {d.image_size} differs from the first frame's {size}"
-            if why is not None:
-                dropped.append(DroppedFrame(index=i, name=p.name, reason=why))
-                continue
-            size = d.image_size
-            kept.append(d)
-            idx.append(i)
-            names.append(p.name)
         frames = CharucoFrames(
             indices=tuple(idx),
             names=tuple(names),
@@ -196,14 +351,16 @@ def intrinsics(
             dropped=tuple(dropped),
             image_size=size,
         )
-        result = calibrate_intrinsics(frames, spec, model)  # type: ignore[arg-type]
+        config = IntrinsicsConfig(min_corner_fraction=min_corner_fraction)
+        result = calibrate_intrinsics(frames, spec, model, config=config)  # type: ignore[arg-type]
         cal = result.to_calibration(camera_id, serial=serial)
     summary = result.to_json()
-    text = (
-        to_calwatch_yaml(cal, extra={"calibration": _plain(summary)})
-        if fmt == "calwatch"
-        else dump_camera(cal, fmt)  # type: ignore[arg-type]
-    )
+    with _bad_input():
+        text = (
+            to_calwatch_yaml(cal, extra={"calibration": _plain(summary)})
+            if fmt == "calwatch"
+            else dump_camera(cal, fmt)  # type: ignore[arg-type]
+        )
     write_atomic(out, text)
     if report is not None:
         from service.calibration.report import intrinsics_report, render_html
@@ -219,22 +376,78 @@ def intrinsics(
         f"{100 * cov.fraction:.0f} % of the image"
         f"{'' if cov.centre_covered else ' (centre not covered)'}"
     )
+    _echo_warnings(summary)
     for n, e in zip(result.names, result.per_view_rms_px, strict=True):
         typer.echo(f"  {n}: {e:.3f} px")
     if result.verdict == "suspect":
         raise typer.Exit(EXIT_QUALITY)
 
 
-def _plain(x: Any) -> Any:
-    return json.loads(json.dumps(x))
+# --- hand-eye ------------------------------------------------------------------------------------
+
+
+def _match_poses(
+    entries: Sequence[Any],
+    poses: Path,
+    seen: Sequence[Seen] | None,
+    max_skew_s: float | None,
+) -> list[tuple[Any, Seen | None, Path | None]]:
+    """Pair each POSES row with its frame: (entry, seen or None, image path to read or None)."""
+    from service.cli.calibrate_inputs import default_max_skew_s
+
+    if seen is None:
+        out: list[tuple[Any, Seen | None, Path | None]] = []
+        for e in entries:
+            if e.image is None:
+                fail(
+                    f"poses file {poses}: row {e.row} gives a timestamp; pass the video or bag "
+                    "it refers to as INPUTS"
+                )
+            out.append((e, None, poses.parent / e.image))
+        return out
+    by_name = {s.name: s for s in seen}
+    by_path = {s.path.resolve(): s for s in seen if s.path is not None and s.timestamp_s is None}
+    timed = [s for s in seen if s.timestamp_s is not None]
+    skew = max_skew_s
+    if any(e.timestamp_s is not None for e in entries) and skew is None:
+        with _bad_input():
+            skew = default_max_skew_s([s.timestamp_s for s in timed])  # type: ignore[misc]
+    res: list[tuple[Any, Seen | None, Path | None]] = []
+    for e in entries:
+        s: Seen | None = None
+        if e.image is not None:
+            s = by_name.get(e.image) or by_path.get((poses.parent / e.image).resolve())
+            if s is None:
+                fail(f"poses file {poses}: row {e.row}: no input frame is {e.image}")
+        else:
+            if not timed:
+                fail(f"poses file {poses}: row {e.row} gives a timestamp; no input has times")
+            best = min(timed, key=lambda x: abs(x.timestamp_s - e.timestamp_s))  # type: ignore[operator]
+            assert skew is not None and best.timestamp_s is not None
+            if abs(best.timestamp_s - e.timestamp_s) > skew:
+                fail(
+                    f"poses file {poses}: row {e.row} at {e.timestamp_s:.6f} s has no frame "
+                    f"within {skew:.4f} s (nearest {best.name}); raise --max-skew-s"
+                )
+            s = best
+        res.append((e, s, None))
+    return res
 
 
 @app.command("handeye")
 def handeye(
+    inputs: list[str] | None = typer.Argument(
+        None,
+        help="Optional: the video, bag or images POSES refers to by frame name or timestamp "
+        "(without them, POSES names image files).",
+        metavar="[INPUTS]...",
+    ),
     board: Path = typer.Option(..., "--board", help="BOARD.yaml: the rig config's board keys."),
-    intrinsics_file: Path = typer.Option(..., "--intrinsics", help="CAM.yaml (calwatch or ROS)."),
+    intrinsics_file: Path = typer.Option(..., "--intrinsics", help="CAM file, any format."),
     setup: str = typer.Option(..., "--setup", help="eye-in-hand or eye-to-hand."),
-    poses: Path = typer.Option(..., "--poses", help="POSES.yaml: [{image, T_base_ee}, ...]."),
+    poses: Path = typer.Option(
+        ..., "--poses", help="POSES.yaml [{image, T_base_ee}, ...] or POSES.csv."
+    ),
     out: Path = typer.Option(..., "--out", help="Where to write the result."),
     method: str = typer.Option(
         "auto", "--method", help="auto, tsai, park, horaud, andreff, daniilidis."
@@ -242,6 +455,14 @@ def handeye(
     holdout: int = typer.Option(
         0, "--holdout", min=0, help="Poses kept out of the solve to validate."
     ),
+    topic: str | None = typer.Option(None, "--topic", help=_TOPIC_HELP),
+    every: int = typer.Option(1, "--every", help=_EVERY_HELP),
+    fps: float | None = typer.Option(None, "--fps", help=_FPS_HELP),
+    max_skew_s: float | None = typer.Option(
+        None, "--max-skew-s", help="Timestamp rows: farthest frame allowed (default half a frame)."
+    ),
+    min_corner_fraction: float = typer.Option(0.5, "--min-corner-fraction", help=_FRACTION_HELP),
+    inverted: bool = typer.Option(False, "--inverted", help=_INVERTED_HELP),
 ) -> None:
     """Hand-eye: T_ee_camera (eye-in-hand) or T_base_camera (eye-to-hand) with uncertainties."""
     import numpy as np
@@ -250,40 +471,56 @@ def handeye(
     from service.calibration.handeye import HAND_EYE_METHODS, calibrate_handeye
     from service.calibration.rig import RigSolution, RigView
     from service.calibration.validation import view_errors
-    from service.vision.charuco import detect_charuco, drop_reason
+    from service.cli.calibrate_inputs import Frame, read_image_file, read_poses
 
     if setup not in ("eye-in-hand", "eye-to-hand"):
         fail(f"--setup must be eye-in-hand or eye-to-hand, got {setup!r}")
     if method != "auto" and method not in HAND_EYE_METHODS:
         fail(f"--method must be auto or one of {', '.join(HAND_EYE_METHODS)}, got {method!r}")
+    _check_fraction(min_corner_fraction)
+    if max_skew_s is not None and not max_skew_s > 0:
+        fail(f"--max-skew-s must be above 0, got {max_skew_s:g}")
+    sampling = _sampling(every, fps)
     spec = _board(board)
     cal = _camera_file(intrinsics_file)
-    doc = _yaml(poses, "poses file")
-    if isinstance(doc, dict) and "poses" in doc:
-        doc = doc["poses"]
-    if not isinstance(doc, list) or not doc:
-        fail(f"poses file {poses} must be a list of {{image: path, T_base_ee: pose}}")
-    entries: list[tuple[Path, Any]] = []
-    for k, e in enumerate(doc):
-        if not isinstance(e, dict) or "image" not in e or "T_base_ee" not in e:
-            fail(f"poses file {poses}: entry {k} needs image and T_base_ee")
-        entries.append((poses.parent / str(e["image"]), _pose_matrix(e["T_base_ee"], f"entry {k}")))
-    imgs = _progress([p for p, _ in entries], "reading images", _image)
-    cam = cal.intrinsics
     with _bad_input():
-        dets = _progress(imgs, "detecting board", lambda im: detect_charuco(im, spec))
-        good: list[tuple[str, Any, Any]] = []
-        for (p, T), d in zip(entries, dets, strict=True):
-            why = drop_reason(d, spec, 0.5)
-            if why is None and d.image_size != (cam.width, cam.height):
-                why = (
-                    f"image is {d.image_size[0]}x{d.image_size[1]} but the intrinsics are for "
-                    f"{cam.width}x{cam.height}"
-                )
-            if why is not None:
-                typer.echo(f"dropped {p.name}: {why}", err=True)
-                continue
-            good.append((p.name, T, d))
+        entries = read_poses(poses)
+    seen_in: list[Seen] | None = None
+    if inputs:
+        sources = _sources(inputs)
+        seen_in = _detect_sources(sources, spec, topic=topic, sampling=sampling, inverted=inverted)
+    elif topic is not None:
+        fail("--topic needs a bag or MCAP file as INPUTS")
+    matched = _match_poses(entries, poses, seen_in, max_skew_s)
+    to_read = [(k, p) for k, (_, s, p) in enumerate(matched) if s is None and p is not None]
+
+    def read(kp: tuple[int, Path]) -> tuple[int, Frame]:
+        k, p = kp
+        return k, Frame(name=p.name, image=read_image_file(p), timestamp_s=None, path=p)
+
+    with _bad_input():
+        read_frames = dict(_progress(to_read, "reading images", read, len(to_read)))
+    fresh = _detect_frames(
+        [read_frames[k] for k, _ in to_read], spec, inverted, "detecting board", len(to_read)
+    )
+    fresh_by_k = {k: s for (k, _), s in zip(to_read, fresh, strict=True)}
+    pairs = [(e, s if s is not None else fresh_by_k[k]) for k, (e, s, _) in enumerate(matched)]
+    all_seen = [s for _, s in pairs]
+    cam = cal.intrinsics
+    good: list[tuple[str, Any, Any]] = []
+    for e, s in pairs:
+        why = _drop_reason(s, spec, min_corner_fraction, inverted)
+        if why is None and s.det.image_size != (cam.width, cam.height):
+            why = (
+                f"image is {s.det.image_size[0]}x{s.det.image_size[1]} but the intrinsics are "
+                f"for {cam.width}x{cam.height}"
+            )
+        if why is not None:
+            typer.echo(f"dropped {s.name}: {why}", err=True)
+            continue
+        good.append((s.name, e.T_base_ee, s.det))
+    _fail_if_inverted(all_seen, len(good), inverted)
+    with _bad_input():
         if holdout >= len(good):
             fail(f"--holdout {holdout} leaves no pose to solve from ({len(good)} usable)")
         # Held-out poses are spread over the sequence, not its tail.
@@ -335,7 +572,7 @@ def handeye(
                 }
             )
         doc_out["holdout"] = rows
-        mean_px = float(np.mean([r["rms_px"] for r in rows]))
+        mean_px = float(np.mean(np.array([r["rms_px"] for r in rows], dtype=np.float64)))
         gate_failed = mean_px >= 3.0
     write_atomic(out, yaml.safe_dump(doc_out, sort_keys=False, default_flow_style=None, width=100))
     xt = result.X[:3, 3] * 1000
@@ -344,6 +581,7 @@ def handeye(
         f"+- {result.sigma_translation_mm:.2f} mm, +- {result.sigma_rotation_deg:.3f} deg (1 sigma); "
         f"rms {result.rms_px:.3f} px from {len(solve)} poses, initial {result.method}"
     )
+    _echo_warnings(doc_out)
     for r in doc_out.get("holdout", []):
         typer.echo(f"  held out {r['image']}: {r['rms_px']:.3f} px, {r['mean_mm']:.3f} mm")
     if gate_failed:
@@ -353,38 +591,166 @@ def handeye(
         raise typer.Exit(EXIT_QUALITY)
 
 
+# --- stereo --------------------------------------------------------------------------------------
+
+
+def _stereo_streams(
+    inputs: Sequence[str],
+    topics: Sequence[str],
+    spec: CharucoSpec,
+    sampling: Sampling,
+    inverted: bool,
+    max_skew_s: float | None,
+) -> list[tuple[Seen, Seen]]:
+    """Left and right streams from INPUTS, paired by time (or by order for image lists)."""
+    from service.cli.calibrate_inputs import default_max_skew_s, match_by_time
+
+    sources = _sources(inputs)
+    if len(topics) > 2:
+        fail(f"--topic is given {len(topics)} times: give one per camera (left, then right)")
+    streams: list[tuple[Source, str | None]]
+    if len(sources) == 1 and sources[0].kind == "bag":
+        if len(topics) != 2:
+            fail(
+                "one bag for a stereo pair needs two --topic options: the left's, then the right's"
+            )
+        streams = [(sources[0], topics[0]), (sources[0], topics[1])]
+    elif len(sources) == 2:
+        t: list[str | None] = (
+            list(topics) if len(topics) == 2 else [topics[0]] * 2 if topics else [None, None]
+        )
+        streams = [(sources[0], t[0]), (sources[1], t[1])]
+    else:
+        fail(
+            f"stereo takes two streams (left, then right: videos, bags, directories or quoted "
+            f"globs) or one bag with two --topic, got {len(sources)} inputs; or use --pairs"
+        )
+    sides: list[list[Seen]] = []
+    for side, (src, tp) in zip(("left", "right"), streams, strict=True):
+        if tp is not None and src.kind != "bag":
+            fail(f"--topic is for bags and MCAP files; {src.label} is not one")
+        from service.cli.calibrate_inputs import count_hint, source_frames
+
+        sides.append(
+            _detect_frames(
+                source_frames(src, topic=tp, sampling=sampling),
+                spec,
+                inverted,
+                f"detecting board ({side})",
+                count_hint(src),
+            )
+        )
+    left, right = sides
+    lt = [s.timestamp_s for s in left]
+    rt = [s.timestamp_s for s in right]
+    if all(t is None for t in lt + rt):
+        if len(left) != len(right):
+            fail(
+                f"the left stream has {len(left)} images and the right {len(right)}: image lists "
+                "are paired in order, so they must be as long (or use --pairs)"
+            )
+        return list(zip(left, right, strict=True))
+    if any(t is None for t in lt + rt):
+        fail("one stream has timestamps and the other not: pair image lists with --pairs")
+    skew = max_skew_s
+    if skew is None:
+        with _bad_input():
+            skew = default_max_skew_s(lt)  # type: ignore[arg-type]
+    idx = match_by_time(lt, rt, skew)  # type: ignore[arg-type]
+    n_un = len(left) - len(idx)
+    if n_un:
+        typer.echo(
+            f"{n_un} of {len(left)} left frames have no right frame within {skew:.4f} s", err=True
+        )
+    return [(left[i], right[j]) for i, j in idx]
+
+
 @app.command("stereo")
 def stereo(
+    inputs: list[str] | None = typer.Argument(
+        None,
+        help="Instead of --pairs: two streams, left then right (videos, bags, directories, "
+        "quoted globs), or one bag with two --topic; paired by timestamp.",
+        metavar="[INPUTS]...",
+    ),
     board: Path = typer.Option(..., "--board", help="BOARD.yaml: the rig config's board keys."),
-    left: Path = typer.Option(..., "--left", help="Left camera CAM.yaml."),
-    right: Path = typer.Option(..., "--right", help="Right camera CAM.yaml."),
-    pairs: Path = typer.Option(
-        ..., "--pairs", help="PAIRS.yaml: [{left: path, right: path}, ...]."
+    left: Path = typer.Option(..., "--left", help="Left camera CAM file, any format."),
+    right: Path = typer.Option(..., "--right", help="Right camera CAM file, any format."),
+    pairs: Path | None = typer.Option(
+        None, "--pairs", help="PAIRS.yaml: [{left: path, right: path}, ...]."
     ),
     out: Path = typer.Option(..., "--out", help="Where to write the result."),
+    topic: list[str] = typer.Option([], "--topic", help="Image topic; one per camera."),
+    every: int = typer.Option(1, "--every", help=_EVERY_HELP),
+    fps: float | None = typer.Option(None, "--fps", help=_FPS_HELP),
+    max_skew_s: float | None = typer.Option(
+        None,
+        "--max-skew-s",
+        help="Largest left-right time difference of a pair (default half "
+        "the left stream's frame period).",
+    ),
+    min_corner_fraction: float = typer.Option(0.5, "--min-corner-fraction", help=_FRACTION_HELP),
+    inverted: bool = typer.Option(False, "--inverted", help=_INVERTED_HELP),
 ) -> None:
     """Stereo extrinsics T_left_right with fixed intrinsics, and the square-length check."""
     import yaml
 
     from service.calibration.stereo import stereo_calibrate
-    from service.vision.charuco import detect_charuco
+    from service.cli.calibrate_inputs import Frame, read_image_file
 
+    _check_fraction(min_corner_fraction)
+    if max_skew_s is not None and not max_skew_s > 0:
+        fail(f"--max-skew-s must be above 0, got {max_skew_s:g}")
+    if (pairs is None) == (not inputs):
+        fail("give either --pairs PAIRS.yaml or the two streams as INPUTS")
+    sampling = _sampling(every, fps)
     spec = _board(board)
     lcal, rcal = _camera_file(left), _camera_file(right)
-    doc = _yaml(pairs, "pairs file")
-    if not isinstance(doc, list) or not doc:
-        fail(f"pairs file {pairs} must be a list of {{left: path, right: path}}")
-    paths: list[tuple[Path, Path]] = []
-    for k, e in enumerate(doc):
-        if not isinstance(e, dict) or "left" not in e or "right" not in e:
-            fail(f"pairs file {pairs}: entry {k} needs left and right")
-        paths.append((pairs.parent / str(e["left"]), pairs.parent / str(e["right"])))
-    flat = [p for pair in paths for p in pair]
-    imgs = _progress(flat, "reading images", _image)
+    if pairs is not None:
+        if topic:
+            fail("--topic is for bags given as INPUTS, not for --pairs")
+        doc = _yaml(pairs, "pairs file")
+        if not isinstance(doc, list) or not doc:
+            fail(f"pairs file {pairs} must be a list of {{left: path, right: path}}")
+        paths: list[Path] = []
+        for k, e in enumerate(doc):
+            if not isinstance(e, dict) or "left" not in e or "right" not in e:
+                fail(f"pairs file {pairs}: entry {k} needs left and right")
+            paths += [pairs.parent / str(e["left"]), pairs.parent / str(e["right"])]
+
+        def read(p: Path) -> Frame:
+            return Frame(name=p.name, image=read_image_file(p), timestamp_s=None, path=p)
+
+        with _bad_input():
+            frames = _progress(paths, "reading images", read, len(paths))
+        seen = _detect_frames(frames, spec, inverted, "detecting board", len(frames))
+        matched = [(seen[2 * i], seen[2 * i + 1]) for i in range(len(paths) // 2)]
+    else:
+        assert inputs is not None
+        matched = _stereo_streams(inputs, topic, spec, sampling, inverted, max_skew_s)
+    used: list[tuple[Any, Any]] = []
+    for a, b in matched:
+        why = _drop_reason(a, spec, min_corner_fraction, inverted)
+        if why is None:
+            why = _drop_reason(b, spec, min_corner_fraction, inverted)
+            who = b.name
+        else:
+            who = a.name
+        if why is None:
+            for s, cam in ((a, lcal.intrinsics), (b, rcal.intrinsics)):
+                if s.det.image_size != (cam.width, cam.height):
+                    why = (
+                        f"image is {s.det.image_size[0]}x{s.det.image_size[1]} but the camera "
+                        f"file is for {cam.width}x{cam.height}"
+                    )
+                    who = s.name
+        if why is not None:
+            typer.echo(f"dropped pair {a.name} / {b.name}: {who}: {why}", err=True)
+            continue
+        used.append((a.det, b.det))
+    _fail_if_inverted([s for ab in matched for s in ab], len(used), inverted)
     with _bad_input():
-        dets = _progress(imgs, "detecting board", lambda im: detect_charuco(im, spec))
-        det_pairs = [(dets[2 * i], dets[2 * i + 1]) for i in range(len(paths))]
-        result = stereo_calibrate(lcal.intrinsics, rcal.intrinsics, det_pairs, spec)
+        result = stereo_calibrate(lcal.intrinsics, rcal.intrinsics, used, spec)
     doc_out = {"left": lcal.camera_id, "right": rcal.camera_id, **_plain(result.to_json())}
     write_atomic(out, yaml.safe_dump(doc_out, sort_keys=False, default_flow_style=None, width=100))
     sq = result.square
@@ -393,5 +759,6 @@ def stereo(
         f"from {result.n_pairs} pairs; square {sq.measured_m * 1000:.3f} mm vs "
         f"{sq.expected_m * 1000:.3f} mm ({sq.diagnosis})"
     )
+    _echo_warnings(doc_out)
     if not sq.passed:
         raise typer.Exit(EXIT_QUALITY)

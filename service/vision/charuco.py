@@ -6,7 +6,13 @@ number of rows) are handled by the spec's board object.
 
 A frame is kept for calibration when at least half the board's corners were found (fewer
 corners pin the board's pose poorly; the industrial_calibration set shows views with 4-13 of 24
-corners giving PnP poses millimetres off). Every dropped frame carries its reason.
+corners giving PnP poses millimetres off). The fraction is a parameter everywhere
+(``min_fraction``): sets whose views each show a small part of a large board need it lower.
+Every dropped frame carries its reason.
+
+A board printed colour-inverted (white squares and markers on black) is read with
+``inverted=True``; :func:`looks_inverted` tells when an image that shows no marker of the board
+shows it once inverted, so a caller can say so instead of blaming the board spec.
 """
 
 from __future__ import annotations
@@ -111,9 +117,16 @@ def _detector(spec: CharucoSpec) -> cv2.aruco.CharucoDetector:
     return cv2.aruco.CharucoDetector(spec.cv_board(), cv2.aruco.CharucoParameters(), params)
 
 
-def detect_charuco(image: NDArray[np.generic], spec: CharucoSpec) -> CharucoDetection:
-    """Every ChArUco corner of ``spec`` visible in ``image`` (possibly none)."""
+def detect_charuco(
+    image: NDArray[np.generic], spec: CharucoSpec, *, inverted: bool = False
+) -> CharucoDetection:
+    """Every ChArUco corner of ``spec`` visible in ``image`` (possibly none).
+
+    ``inverted``: the print is white-on-black; the gray image is inverted before detection.
+    """
     gray = to_gray(image)
+    if inverted:
+        gray = np.ascontiguousarray(255 - gray, dtype=np.uint8)
     corners, ids, _marker_corners, marker_ids = _detector(spec).detectBoard(gray)
     n_markers = 0 if marker_ids is None else int(np.asarray(marker_ids).size)
     size = (int(gray.shape[1]), int(gray.shape[0]))
@@ -132,9 +145,21 @@ def detect_charuco(image: NDArray[np.generic], spec: CharucoSpec) -> CharucoDete
     )
 
 
+def looks_inverted(
+    image: NDArray[np.generic], spec: CharucoSpec, *, inverted: bool = False
+) -> bool:
+    """True when ``image`` read as ``inverted`` says shows no marker of the board but the
+    opposite reading does (a colour-inverted print read as a normal one, or the reverse)."""
+    if detect_charuco(image, spec, inverted=inverted).n_markers > 0:
+        return False
+    return detect_charuco(image, spec, inverted=not inverted).n_markers > 0
+
+
 def drop_reason(det: CharucoDetection, spec: CharucoSpec, min_fraction: float) -> str | None:
-    """Why ``det`` is not usable for calibration, or None."""
-    need = int(np.ceil(min_fraction * spec.n_corners))
+    """Why ``det`` is not usable for calibration (under ``min_fraction`` of the corners), or None."""
+    if not 0.0 < min_fraction <= 1.0:
+        raise ValueError(f"the minimum corner fraction must be in (0, 1], got {min_fraction}")
+    need = max(1, int(np.ceil(min_fraction * spec.n_corners - 1e-9)))
     if det.n_markers == 0:
         return (
             f"no {spec.dictionary} marker of the board found (check the board's dictionary, "
@@ -143,10 +168,14 @@ def drop_reason(det: CharucoDetection, spec: CharucoSpec, min_fraction: float) -
     if det.n_corners < need:
         return (
             f"{det.n_corners} of {spec.n_corners} corners found ({det.n_markers} markers), "
-            f"fewer than half (need {need}); check squares_x/squares_y/legacy_pattern if every "
-            "frame is short"
+            f"fewer than {_fraction_words(min_fraction)} (need {need}); check "
+            "squares_x/squares_y/legacy_pattern if every frame is short"
         )
     return None
+
+
+def _fraction_words(f: float) -> str:
+    return "half" if f == 0.5 else f"{100 * f:g} %"
 
 
 def detect_frames(
@@ -155,10 +184,12 @@ def detect_frames(
     *,
     names: Sequence[str] | None = None,
     min_fraction: float = MIN_CORNER_FRACTION,
+    inverted: bool = False,
 ) -> CharucoFrames:
     """Detect the board in every image; keep frames with at least ``min_fraction`` of corners.
 
     All kept frames must share the first kept frame's size; others are dropped with that reason.
+    ``inverted``: the print is white-on-black (see :func:`detect_charuco`).
     """
     if names is not None and len(names) != len(images):
         raise ValueError("names must be as long as images")
@@ -169,7 +200,7 @@ def detect_frames(
     size: tuple[int, int] | None = None
     for i, img in enumerate(images):
         name = names[i] if names is not None else f"frame {i}"
-        det = detect_charuco(img, spec)
+        det = detect_charuco(img, spec, inverted=inverted)
         reason = drop_reason(det, spec, min_fraction)
         if reason is None and size is not None and det.image_size != size:
             reason = f"image size {det.image_size} differs from the first frame's {size}"

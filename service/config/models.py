@@ -19,6 +19,7 @@ from pydantic_core import PydanticCustomError
 from service.calibration.model import ID_PATTERN, PARENT_BASE, PARENT_EE
 from service.config.pose import Pose
 from service.vision.camera import CameraModel, ModelName
+from service.vision.detector_config import DEFAULT_MIN_TAG_PX
 from service.vision.targets import APRILTAG_FAMILIES, ARUCO_DICTIONARIES, CharucoSpec, TagSpec
 
 #: A square length above this is almost certainly millimetres typed where metres belong.
@@ -61,6 +62,42 @@ class NominalCamera(_Model):
     T_parent_camera: Pose | None = None
 
 
+class DetectionConfig(_Model):
+    """AprilTag settings for a camera's tags (``detection:`` per rig, or per camera).
+
+    ``decimate``: AprilTag's quad decimation, ``auto`` (per tag from its expected shortest side:
+    2 then 1 for tags of 24 px or more, 1 for smaller ones) or a number from 1 (finds the
+    smallest tags) to 8. ``refine_edges``: AprilTag's own edge refinement, ``auto`` (on when
+    decimating, off at 1, where it loses small tags on real photos) or true/false.
+    ``min_tag_px``: the shortest side (px) a search must find where no tag's expected size is
+    known (a wrist camera's frame without a robot state near it, a tag with no reference or
+    nominal pose); under 24 px it makes those whole-frame searches about 4x slower.
+    """
+
+    decimate: float | Literal["auto"] = "auto"
+    refine_edges: bool | Literal["auto"] = "auto"
+    min_tag_px: float = Field(default=DEFAULT_MIN_TAG_PX, gt=0, le=10000)
+
+    @field_validator("decimate", mode="before")
+    @classmethod
+    def _decimate(cls, v: object) -> object:
+        ok = v == "auto" or (isinstance(v, int | float) and not isinstance(v, bool) and 1 <= v <= 8)
+        if not ok:
+            raise PydanticCustomError(
+                "bad_decimate",
+                "decimate is auto or a number from 1 to 8 (1 finds the smallest tags, 2 is "
+                "about 4x faster)",
+            )
+        return v
+
+    @field_validator("refine_edges", mode="before")
+    @classmethod
+    def _refine_edges(cls, v: object) -> object:
+        if v != "auto" and not isinstance(v, bool):
+            raise PydanticCustomError("bad_refine_edges", "refine_edges is auto, true or false")
+        return v
+
+
 class CameraConfig(_Model):
     """One camera. ``role: wrist`` rides on ``ee`` (or on ``link``); ``role: fixed`` on ``base``."""
 
@@ -73,6 +110,8 @@ class CameraConfig(_Model):
     link: Id | None = None
     parent: Id | None = None
     nominal: NominalCamera | None = None
+    #: keys given here override the rig's ``detection`` for this camera
+    detection: DetectionConfig | None = None
 
     @field_validator("serial", mode="before")
     @classmethod
@@ -301,6 +340,7 @@ class RigConfig(_Model):
     monitoring: MonitoringConfig = Field(default_factory=MonitoringConfig)
     recalibration: RecalibrationConfig = Field(default_factory=RecalibrationConfig)
     gate: GateConfig = Field(default_factory=GateConfig)
+    detection: DetectionConfig = Field(default_factory=DetectionConfig)
 
     @model_validator(mode="after")
     def _consistent(self) -> RigConfig:
@@ -325,6 +365,14 @@ class RigConfig(_Model):
 
     def camera(self, camera_id: str) -> CameraConfig | None:
         return next((c for c in self.cameras if c.id == camera_id), None)
+
+    def detection_for(self, camera_id: str) -> DetectionConfig:
+        """The rig's ``detection`` with the keys the camera's own ``detection`` gives."""
+        cam = self.camera(camera_id)
+        if cam is None or cam.detection is None:
+            return self.detection
+        own = cam.detection
+        return self.detection.model_copy(update={k: getattr(own, k) for k in own.model_fields_set})
 
     @property
     def links(self) -> set[str]:

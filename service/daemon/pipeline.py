@@ -28,17 +28,18 @@ import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy.exc import IntegrityError
 
-from service.calibration.model import PARENT_BASE, PARENT_EE, CameraCalibration, TagReference
+from service.calibration.model import CameraCalibration, TagReference
 from service.config import CameraConfig, RigConfig, Settings
 from service.daemon.analysis import EpisodeAnalyzer, tag_json
 from service.daemon.images import check_integrity, decode_gray, image_header
 from service.daemon.metrics import DETECTION_SECONDS
+from service.daemon.tag_detection import detect_frame_tags, detection_settings
 from service.errors import BadInput, CalwatchError, NotFound, QueueFull, Unavailable
 from service.monitoring.led import LedRegion, led_intensity
 from service.storage import Database
 from service.storage.repos.frames import EpisodeRef, FrameIndex
 from service.storage.spool import Spool
-from service.vision.apriltag import DetectorConfig, TagDetection, detect_tags, expected_corners_px
+from service.vision.apriltag import DetectionSettings, DetectorConfig, TagDetection
 
 log = logging.getLogger("calwatch.pipeline")
 
@@ -259,9 +260,9 @@ class Pipeline:
         self.collectors = collectors
         self.capacity = settings.ingest.queue_size
         self.n_workers = workers or settings.ingest.workers or os.cpu_count() or 1
-        self.detector = detector or DetectorConfig(
-            family=next((r.fixed_tags.family for r in settings.rigs if r.fixed_tags), "tag36h11")
-        )
+        # one detector config for every camera (tests), else each camera's from its config
+        self.detector = detector
+        self._settings: dict[tuple[str, str], DetectionSettings] = {}
         self._items: deque[tuple[int, Gray | bytes | None]] = deque()
         self._cv = threading.Condition()
         self._pending = 0  # queued or being detected
@@ -574,38 +575,13 @@ class Pipeline:
         refs: list[TagReference],
         T_base_ee: NDArray[np.float64] | None,
     ) -> list[TagDetection]:
-        model = cal.intrinsics
-        h, w = gray.shape
-        if (w, h) != (model.width, model.height):
-            model = model.scaled(w, h)
-        sizes: dict[int, float] = {}
-        places: dict[int, NDArray[np.float64]] = {}
-        if rig.fixed_tags is not None:
-            sizes.update(dict.fromkeys(rig.fixed_tags.ids, rig.fixed_tags.size))
-            places = _fixed_tag_places(rig, cal, refs)
-        if rig.ee_tag is not None:
-            sizes[rig.ee_tag.id] = rig.ee_tag.size
-        T_base_cam: NDArray[np.float64] | None = None
-        if cal.parent == PARENT_BASE:
-            T_base_cam = cal.T_parent_camera
-        elif cal.parent == PARENT_EE and T_base_ee is not None:
-            T_base_cam = T_base_ee @ cal.T_parent_camera
-        expected: dict[int, NDArray[np.float64]] = {}
-        if T_base_cam is not None:
-            T_cam_base = np.linalg.inv(T_base_cam)
-            for tag_id, T_base_tag in places.items():
-                expected[tag_id] = expected_corners_px(
-                    model, T_cam_base @ T_base_tag, sizes[tag_id]
-                )
-            if rig.ee_tag is not None and T_base_ee is not None and cal.parent == PARENT_BASE:
-                T_base_tag = T_base_ee @ rig.ee_tag.T_ee_tag.T()
-                expected[rig.ee_tag.id] = expected_corners_px(
-                    model, T_cam_base @ T_base_tag, rig.ee_tag.size
-                )
-        expected = {k: v for k, v in expected.items() if np.all(np.isfinite(v))}
-        return detect_tags(
-            gray, model, size_m=sizes, cfg=self.detector, expected_px=expected or None
-        )
+        settings: DetectionSettings | DetectorConfig | None = self.detector
+        if settings is None:
+            key = (rig.id, cal.camera_id)
+            settings = self._settings.get(key)
+            if settings is None:
+                settings = self._settings[key] = detection_settings(rig, cal.camera_id)
+        return detect_frame_tags(gray, rig, cal, refs, T_base_ee, settings)
 
 
 def _episode_of(
@@ -623,24 +599,6 @@ def _episode_of(
             details={"rig_id": rig_id, "episode_id": episode_id},
         )
     return ep
-
-
-def _fixed_tag_places(
-    rig: RigConfig, cal: CameraCalibration, refs: list[TagReference]
-) -> dict[int, NDArray[np.float64]]:
-    """Where each fixed tag should be (T_base_tag): this camera's reference, else the rig-wide
-    one, else the configured nominal place."""
-    assert rig.fixed_tags is not None
-    out: dict[int, NDArray[np.float64]] = {}
-    for tag_id, pose in rig.fixed_tags.nominal.items():
-        out[tag_id] = pose.T()
-    for r in refs:
-        if r.camera_id is None and r.tag_id in rig.fixed_tags.ids:
-            out[r.tag_id] = r.T_base_tag
-    for r in refs:
-        if r.camera_id == cal.camera_id and r.tag_id in rig.fixed_tags.ids:
-            out[r.tag_id] = r.T_base_tag
-    return out
 
 
 def _led(gray: Gray, rig: RigConfig, cam: CameraConfig) -> float | None:

@@ -1,8 +1,9 @@
 """Fixed-AprilTag detection and tag poses, in OpenCV's pixel and tag conventions.
 
 Chosen by measurement (bench/bench_detection.py, 1280x720 renders, 60 mm tags at 1 m):
-- decoding by AprilTag 3 (pupil-apriltags, ``quad_decimate`` 2): full recall, no false
-  positives, and the small tags of the NASA photos that OpenCV's ArucoDetector misses. Its
+- decoding by AprilTag 3 (pupil-apriltags): full recall, no false positives, and the small
+  tags of the NASA photos that OpenCV's ArucoDetector misses; its decimation and edge
+  refinement are chosen per tag from its expected size (:mod:`service.vision.detector_config`). Its
   corners carry AprilTag's +0.5 px pixel-centre offset (it puts the centre of the top-left
   pixel at (0.5, 0.5), OpenCV at (0, 0); AprilRobotics/apriltag#121), removed here.
 - then an edge-line refinement of our own (:func:`refine_corners`): lines fitted to each edge's
@@ -35,7 +36,24 @@ from numpy.typing import NDArray
 from service.errors import InvalidImage
 from service.geometry import T_from_rvec_tvec, transform_points
 from service.vision.camera import CameraModel
-from service.vision.targets import APRILTAG_FAMILIES, tag_corners_tag
+from service.vision.detector_config import DetectionSettings, DetectorConfig, shortest_side_px
+from service.vision.targets import tag_corners_tag
+
+__all__ = [
+    "APRILTAG_PIXEL_OFFSET_PX",
+    "DetectionSettings",
+    "DetectorConfig",
+    "TagCorners",
+    "TagDetection",
+    "TagDetectionFailed",
+    "detect_corners",
+    "detect_tags",
+    "expected_corners_px",
+    "predicted_regions",
+    "refine_corners",
+    "tag_pose",
+    "to_gray_u8",
+]
 
 Array = NDArray[np.float64]
 
@@ -57,45 +75,6 @@ _MAX_REFINE_MOVE_PX = 1.5  # a refinement that moves a corner further failed
 
 class TagDetectionFailed(InvalidImage):
     """The image cannot go through the detector (wrong type, shape or size for the camera)."""
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class DetectorConfig:
-    """How to detect a configured tag family.
-
-    ``quad_decimate``: AprilTag's quad decimation for crops and the whole frame (2 keeps corner
-    error at ~0.06 px on tags over 30 px and is 5x faster than 1; use 1 for tags under ~30 px).
-    ``roi_pad_frac`` / ``roi_pad_min_px``: a predicted region is the bounding box of the expected
-    corners grown by ``max(roi_pad_min_px, roi_pad_frac * side)`` on every side.
-    ``max_hamming``: bit errors accepted when decoding (36h11 had 6 false detections in 421,049
-    LabelMe images with up to 2 in AprilTag 2's test). ``min_decision_margin``: a floor on
-    AprilTag's decision margin (0 keeps its own acceptance; the margin is reported either way).
-    ``refine_corners``: re-fit the corners from the tag's edges (:func:`refine_corners`); about
-    2.5x more accurate than AprilTag's own corners on rendered 50 px tags, ~1 ms per tag.
-    """
-
-    family: str = "tag36h11"
-    quad_decimate: float = 2.0
-    quad_sigma: float = 0.0
-    refine_edges: bool = True
-    decode_sharpening: float = 0.25
-    roi_pad_frac: float = 0.5
-    roi_pad_min_px: float = 24.0
-    max_hamming: int = 2
-    min_decision_margin: float = 0.0
-    refine_corners: bool = True
-
-    def __post_init__(self) -> None:
-        if self.family not in APRILTAG_FAMILIES:
-            raise ValueError(
-                f"unknown tag family {self.family!r}; known: {sorted(APRILTAG_FAMILIES)}"
-            )
-        if not 1.0 <= self.quad_decimate <= 8.0:
-            raise ValueError("quad_decimate must be within [1, 8]")
-        if self.roi_pad_frac < 0 or self.roi_pad_min_px < 0:
-            raise ValueError("ROI padding must be non-negative")
-        if not 0 <= self.max_hamming <= 3:
-            raise ValueError("max_hamming must be within [0, 3]")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -335,12 +314,18 @@ def _nearest(cands: Iterable[TagCorners], target: Array) -> TagCorners | None:
     return best
 
 
+def _attempts(
+    cfg: DetectorConfig | DetectionSettings, side_px: float | None
+) -> tuple[DetectorConfig, ...]:
+    return (cfg,) if isinstance(cfg, DetectorConfig) else cfg.attempts(side_px)
+
+
 def detect_tags(
     image: NDArray[np.generic],
     camera: CameraModel,
     *,
     size_m: float | Mapping[int, float],
-    cfg: DetectorConfig | None = None,
+    cfg: DetectorConfig | DetectionSettings | None = None,
     ids: Iterable[int] | None = None,
     expected_px: Mapping[int, Array] | None = None,
 ) -> list[TagDetection]:
@@ -349,13 +334,17 @@ def detect_tags(
     ``size_m``: one edge length for every tag, or a per-id mapping (ids missing from it are
     ignored). ``ids``: accept only these ids (default: the mapping's keys, else the ids of
     ``expected_px``, else every id).
+    ``cfg``: one :class:`DetectorConfig` for everything, or a camera's
+    :class:`DetectionSettings`, which gives each tag the settings for its expected shortest
+    side (and a whole-frame search those of the smallest tag it looks for, ``min_tag_px``
+    for a tag with no expected place). Default: ``DetectorConfig()``.
     ``expected_px``: per tag id, its expected (4, 2) corners (from a reference pose projected
-    through the camera); those tags are searched in padded crops first, and the whole frame is
-    searched only if one expected fully inside the image is missing there, or if ``ids`` (or the size mapping) names a
-    tag with no expected place (give the ee tag's place from FK to keep the fast path). Without
-    ``expected_px`` the whole frame is searched. A tag id
-    seen more than once keeps the detection nearest its expected place, else the one with the
-    highest decision margin.
+    through the camera); those tags are searched in padded crops first (with each of the
+    tag's settings in turn until one finds it), and the whole frame is searched only if one
+    expected fully inside the image is missing there, or if ``ids`` (or the size mapping) names
+    a tag with no expected place (give the ee tag's place from FK to keep the fast path).
+    Without ``expected_px`` the whole frame is searched. A tag id seen more than once keeps the
+    detection nearest its expected place, else the one with the highest decision margin.
     """
     cfg = cfg or DetectorConfig()
     gray = to_gray_u8(image)
@@ -371,19 +360,23 @@ def detect_tags(
     def wanted(t: TagCorners) -> bool:
         return allowed is None or t.tag_id in allowed
 
-    found: dict[int, tuple[TagCorners, bool]] = {}
+    found: dict[int, tuple[TagCorners, bool, DetectorConfig]] = {}
     expected = {k: np.asarray(v, dtype=np.float64) for k, v in (expected_px or {}).items()}
     expected = {k: v for k, v in expected.items() if allowed is None or k in allowed}
-    regions = predicted_regions(expected, cfg, w, h)
+    side_px = {k: shortest_side_px(v) if v.shape == (4, 2) else None for k, v in expected.items()}
+    first = _attempts(cfg, None)[0]  # region padding and family are the same in every attempt
+    regions = predicted_regions(expected, first, w, h)
     for tag_id, (x0, y0, x1, y1) in regions.items():
-        cands = [
-            t
-            for t in detect_corners(gray[y0:y1, x0:x1], cfg, offset_px=(x0, y0))
-            if t.tag_id == tag_id
-        ]
-        best = _nearest(cands, expected[tag_id])
-        if best is not None:
-            found[tag_id] = (best, True)
+        for attempt in _attempts(cfg, side_px[tag_id]):
+            cands = [
+                t
+                for t in detect_corners(gray[y0:y1, x0:x1], attempt, offset_px=(x0, y0))
+                if t.tag_id == tag_id
+            ]
+            best = _nearest(cands, expected[tag_id])
+            if best is not None:
+                found[tag_id] = (best, True, attempt)
+                break
 
     if allowed is None and expected:
         allowed = set(expected)
@@ -396,9 +389,15 @@ def detect_tags(
         if np.all(np.isfinite(c))
         and np.all((c >= 0) & (c <= np.array([w - 1, h - 1], dtype=np.float64)))
     }
-    if not expected or unplaced or any(k not in found for k in in_view):
+    lost = [k for k in in_view if k not in found]
+    if not expected or unplaced or lost:
+        # the finest settings any tag looked for needs; one with no expected size: min_tag_px's
+        sides: list[float | None] = [side_px[k] for k in lost]
+        if unplaced or not expected:
+            sides.append(None)
+        whole = min((_attempts(cfg, s)[0] for s in sides), key=lambda c: c.quad_decimate)
         by_id: dict[int, list[TagCorners]] = {}
-        for t in detect_corners(gray, cfg):
+        for t in detect_corners(gray, whole):
             if wanted(t) and t.tag_id not in found:
                 by_id.setdefault(t.tag_id, []).append(t)
         for tag_id, cands in by_id.items():
@@ -407,15 +406,18 @@ def detect_tags(
             else:
                 pick = max(cands, key=lambda t: t.decision_margin)
             if pick is not None:
-                found[tag_id] = (pick, False)
+                found[tag_id] = (pick, False, whole)
 
     out: list[TagDetection] = []
     for tag_id in sorted(found):
-        corners, from_roi = found[tag_id]
+        corners, from_roi, used = found[tag_id]
         c_px = corners.corners_px
-        if cfg.refine_corners:
-            refined = refine_corners(gray, c_px, camera)
-            c_px = c_px if refined is None else refined
+        if used.refine_corners:
+            for _ in range(used.refine_passes):
+                refined = refine_corners(gray, c_px, camera)
+                if refined is None:
+                    break
+                c_px = refined
         s = sizes.get(tag_id) if sizes is not None else float(size_m)  # type: ignore[arg-type]
         if s is None:
             continue

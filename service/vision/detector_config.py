@@ -1,0 +1,134 @@
+"""AprilTag detector settings, and how they are chosen per tag from its expected size in pixels.
+
+:class:`DetectorConfig` is one concrete setting of the detector. :class:`DetectionSettings` is
+what a camera is configured with (``detection:`` in the rig config): ``decimate`` and
+``refine_edges`` fixed or ``None`` for automatic, and each tag then gets the settings for its
+expected shortest side in pixels (its reference pose projected through the calibration).
+
+The automatic choice, measured (bench/bench_detection.py and tests/vision/test_small_tags.py):
+- quad decimation 2 finds every rendered tag whose shortest side is 28 px or more (and 13 of 16
+  at 20-24 px, 4 of 16 at 18 px); decimation 1 finds 14 of 16 at 16 px and 16 of 16 from 18 px,
+  but costs about 4x the detector time on a region. A tag expected at
+  :data:`DECIMATE_2_MIN_SIDE_PX` or more is decoded at decimation 2 first and, if its region
+  gives nothing, again at decimation 1 (the real NASA photos lose tags of 29-35 px at
+  decimation 2 that decimation 1 finds); a smaller tag goes to decimation 1 at once.
+- AprilTag's own edge refinement (``refine_edges``) is needed at decimation 2 (it moves the
+  corners of the half-resolution quads back to the full image) but at decimation 1 it loses
+  small tags: 2 of 16 rendered 16 px tags found with it against 14 without, and 43 against 46
+  of the 47 NASA reference tags. Automatic: on when decimating, off at decimation 1.
+- Without AprilTag's edge refinement the quads start ~0.15 px off on 24 px tags, and one pass of
+  Calwatch's own edge fit leaves 0.07 px; a second pass from the first's corners gives 0.04 px
+  (as good as the edge-refined start): :attr:`DetectorConfig.refine_passes` is 2 there.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.vision.targets import APRILTAG_FAMILIES
+
+#: A tag expected at least this many pixels on its shortest side is decoded at decimation 2
+#: first (then 1 if its region gives nothing); a smaller one at decimation 1 only.
+DECIMATE_2_MIN_SIDE_PX = 24.0
+#: The shortest side assumed, by default, for a search where no tag's expected size is known.
+DEFAULT_MIN_TAG_PX = DECIMATE_2_MIN_SIDE_PX
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DetectorConfig:
+    """How to detect a configured tag family, with one concrete setting.
+
+    ``quad_decimate``: AprilTag's quad decimation for crops and the whole frame (2 keeps corner
+    error at ~0.02 px on tags over 30 px and is ~4x faster than 1; 1 finds tags down to 16 px).
+    ``refine_edges``: AprilTag's own edge refinement of its quads (needed when decimating).
+    ``roi_pad_frac`` / ``roi_pad_min_px``: a predicted region is the bounding box of the expected
+    corners grown by ``max(roi_pad_min_px, roi_pad_frac * side)`` on every side.
+    ``max_hamming``: bit errors accepted when decoding (36h11 had 6 false detections in 421,049
+    LabelMe images with up to 2 in AprilTag 2's test). ``min_decision_margin``: a floor on
+    AprilTag's decision margin (0 keeps its own acceptance; the margin is reported either way).
+    ``refine_corners``: re-fit the corners from the tag's edges
+    (:func:`service.vision.apriltag.refine_corners`), ``refine_passes`` times, each pass from
+    the previous one's corners; about 2.5x more accurate than AprilTag's own corners on rendered
+    50 px tags, ~0.6 ms per tag and pass.
+    """
+
+    family: str = "tag36h11"
+    quad_decimate: float = 2.0
+    quad_sigma: float = 0.0
+    refine_edges: bool = True
+    decode_sharpening: float = 0.25
+    roi_pad_frac: float = 0.5
+    roi_pad_min_px: float = 24.0
+    max_hamming: int = 2
+    min_decision_margin: float = 0.0
+    refine_corners: bool = True
+    refine_passes: int = 1
+
+    def __post_init__(self) -> None:
+        if self.family not in APRILTAG_FAMILIES:
+            raise ValueError(
+                f"unknown tag family {self.family!r}; known: {sorted(APRILTAG_FAMILIES)}"
+            )
+        if not 1.0 <= self.quad_decimate <= 8.0:
+            raise ValueError("quad_decimate must be within [1, 8]")
+        if self.roi_pad_frac < 0 or self.roi_pad_min_px < 0:
+            raise ValueError("ROI padding must be non-negative")
+        if not 0 <= self.max_hamming <= 3:
+            raise ValueError("max_hamming must be within [0, 3]")
+        if not 1 <= self.refine_passes <= 3:
+            raise ValueError("refine_passes must be 1, 2 or 3")
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class DetectionSettings:
+    """A camera's detection settings; each tag gets :meth:`attempts` for its expected side.
+
+    ``decimate``: AprilTag's quad decimation, or None to choose per tag (see the module).
+    ``refine_edges``: AprilTag's edge refinement, or None for on when decimating, off at 1.
+    ``min_tag_px``: the shortest side (px) a search must find where no tag's expected size is
+    known (a wrist camera's frame with no robot state near it, an ee tag without FK, tags with
+    neither reference nor nominal pose). ``base``: every other detector setting (family,
+    region padding, decoding limits); its decimation and edge refinement are not used.
+    """
+
+    base: DetectorConfig = field(default_factory=DetectorConfig)
+    decimate: float | None = None
+    refine_edges: bool | None = None
+    min_tag_px: float = DEFAULT_MIN_TAG_PX
+
+    def __post_init__(self) -> None:
+        if self.decimate is not None and not 1.0 <= self.decimate <= 8.0:
+            raise ValueError("decimate must be None (auto) or within [1, 8]")
+        if not (math.isfinite(self.min_tag_px) and self.min_tag_px > 0):
+            raise ValueError("min_tag_px must be a positive number of pixels")
+
+    def attempts(self, side_px: float | None) -> tuple[DetectorConfig, ...]:
+        """The settings to try in turn on a tag expected ``side_px`` on its shortest side.
+
+        ``None``: no expected size (``min_tag_px`` stands for it). A region tries each until
+        one finds the tag; a whole-frame search uses the first only.
+        """
+        side = self.min_tag_px if side_px is None or not math.isfinite(side_px) else side_px
+        if self.decimate is not None:
+            decimations: tuple[float, ...] = (self.decimate,)
+        elif side >= DECIMATE_2_MIN_SIDE_PX:
+            decimations = (2.0, 1.0)
+        else:
+            decimations = (1.0,)
+        return tuple(self._at(d) for d in decimations)
+
+    def _at(self, decimate: float) -> DetectorConfig:
+        edges = self.refine_edges if self.refine_edges is not None else decimate > 1.0
+        return replace(
+            self.base, quad_decimate=decimate, refine_edges=edges, refine_passes=1 if edges else 2
+        )
+
+
+def shortest_side_px(corners_px: NDArray[np.float64]) -> float:
+    """The shortest edge (px) of a (4, 2) quad; NaN when a corner is not finite."""
+    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
+    return float(np.min(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1)))

@@ -31,6 +31,9 @@ class CameraCalibration:
     ``T_parent_camera`` (4, 4): the camera's pose in ``parent`` (``base`` for a fixed camera,
     ``ee`` for a wrist camera, a link name such as ``head``, or another camera's id).
     ``time_offset_s``: robot_time = camera_timestamp + time_offset_s.
+    ``has_extrinsics``: False for an intrinsics-only camera (a file that gave no mounting, as
+    hand-eye and stereo take): ``parent`` and ``T_parent_camera`` are then placeholders (base,
+    identity) that :meth:`to_json` and the file writers leave out.
     """
 
     camera_id: str
@@ -40,6 +43,7 @@ class CameraCalibration:
     T_parent_camera: Array = field(repr=False)
     rms_px: float | None = None
     time_offset_s: float = 0.0
+    has_extrinsics: bool = True
 
     def __post_init__(self) -> None:
         if not ID_PATTERN.match(self.camera_id):
@@ -53,9 +57,12 @@ class CameraCalibration:
             raise ValueError("time_offset_s must be finite")
 
     def to_json(self) -> dict[str, Any]:
-        """API.md's camera calibration object (pose as a matrix only; the API adds quaternions)."""
+        """API.md's camera calibration object (pose as a matrix only; the API adds quaternions).
+
+        An intrinsics-only camera has no ``parent`` and ``T_parent_camera`` keys.
+        """
         m = self.intrinsics
-        return {
+        out: dict[str, Any] = {
             "camera_id": self.camera_id,
             "serial": self.serial,
             "width": m.width,
@@ -68,10 +75,14 @@ class CameraCalibration:
             "T_parent_camera": {"matrix": self.T_parent_camera.tolist()},
             "time_offset_s": self.time_offset_s,
         }
+        if not self.has_extrinsics:
+            del out["parent"], out["T_parent_camera"]
+        return out
 
     @classmethod
     def from_json(cls, d: dict[str, Any]) -> CameraCalibration:
         """Inverse of :meth:`to_json` (the pose must already be a ``{"matrix": ...}``)."""
+        pose = d.get("T_parent_camera")
         intr = CameraModel(
             model=d["model"],
             width=int(d["width"]),
@@ -84,9 +95,12 @@ class CameraCalibration:
             serial=str(d.get("serial", "")),
             intrinsics=intr,
             parent=d.get("parent", PARENT_BASE),
-            T_parent_camera=np.asarray(d["T_parent_camera"]["matrix"], dtype=np.float64),
+            T_parent_camera=(
+                np.eye(4) if pose is None else np.asarray(pose["matrix"], dtype=np.float64)
+            ),
             rms_px=None if d.get("rms_px") is None else float(d["rms_px"]),
             time_offset_s=float(d.get("time_offset_s", 0.0)),
+            has_extrinsics=pose is not None,
         )
 
 

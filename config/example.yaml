@@ -62,6 +62,16 @@ rigs:
     ee_tag: {id: 20, size: 0.040, family: tag36h11,
              T_ee_tag: {translation: [0.0, -0.05, 0.06], quaternion_xyzw: [0.0, 0.707107, 0.0, 0.707107]}}
 
+    # AprilTag settings for the fixed tags and the ee tag. auto (the default) chooses per tag from
+    # its expected size in pixels (its reference pose projected through the calibration):
+    # decimate 2 (then 1 if its region gives nothing) for tags of 24 px and more on their
+    # shortest side, 1 below; refine_edges on when decimating, off at 1. min_tag_px is the
+    # smallest tag a search must find where no tag's expected size is known (no reference or
+    # nominal pose, a wrist frame without a robot state near it); under 24 it makes those
+    # whole-frame searches about 4x slower. A camera's own `detection:` overrides the keys it
+    # gives, e.g. `- id: side ... detection: {min_tag_px: 16}`.
+    detection: {decimate: auto, refine_edges: auto, min_tag_px: 24}
+
     thresholds: {fixed_tag_drift_mm: 2.0, wrist_discrepancy_mm: 3.0, wrist_window_episodes: 10,
                  temporal_offset_ms: 5.0, reprojection_rms_px: 0.5}
     monitoring: {sample_hz: 5}

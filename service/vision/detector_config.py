@@ -5,20 +5,24 @@ what a camera is configured with (``detection:`` in the rig config): ``decimate`
 ``refine_edges`` fixed or ``None`` for automatic, and each tag then gets the settings for its
 expected shortest side in pixels (its reference pose projected through the calibration).
 
-The automatic choice, measured (bench/bench_detection.py and tests/vision/test_small_tags.py):
-- quad decimation 2 finds every rendered tag whose shortest side is 28 px or more (and 13 of 16
-  at 20-24 px, 4 of 16 at 18 px); decimation 1 finds 14 of 16 at 16 px and 16 of 16 from 18 px,
-  but costs about 4x the detector time on a region. A tag expected at
-  :data:`DECIMATE_2_MIN_SIDE_PX` or more is decoded at decimation 2 first and, if its region
-  gives nothing, again at decimation 1 (the real NASA photos lose tags of 29-35 px at
-  decimation 2 that decimation 1 finds); a smaller tag goes to decimation 1 at once.
+The automatic choice, measured on renders (tests/vision/test_small_tags.py: 12 frames per size,
+one tag tilted up to 0.9 rad, searched in its predicted region) and on the real NASA photos
+(bench/nasa_photos.py):
+- quad decimation 2 finds 2 of 12 rendered tags of 16 px, 9 of 12 at 20 and 24 px, all at
+  40 px; decimation 1 finds 10 of 12 at 16 px and all from 20 px, at about 4x the detector time
+  of a region. On the NASA photos decimation 2 also misses tags of 29-35 px that decimation 1
+  finds. So a tag expected at :data:`DECIMATE_2_MIN_SIDE_PX` or more on its shortest side is
+  decoded at decimation 2 and, only if its region gives nothing, again at decimation 1; a
+  smaller one goes to decimation 1 at once.
 - AprilTag's own edge refinement (``refine_edges``) is needed at decimation 2 (it moves the
-  corners of the half-resolution quads back to the full image) but at decimation 1 it loses
-  small tags: 2 of 16 rendered 16 px tags found with it against 14 without, and 43 against 46
-  of the 47 NASA reference tags. Automatic: on when decimating, off at decimation 1.
-- Without AprilTag's edge refinement the quads start ~0.15 px off on 24 px tags, and one pass of
-  Calwatch's own edge fit leaves 0.07 px; a second pass from the first's corners gives 0.04 px
-  (as good as the edge-refined start): :attr:`DetectorConfig.refine_passes` is 2 there.
+  corners of the half-resolution quads back to the full image), but at decimation 1 it loses
+  small tags: 1 of 12 rendered 16 px tags found with it, and 43 against 46 of the 47 NASA
+  reference tags. Automatic: on when decimating, off at decimation 1.
+- Without AprilTag's edge refinement the quads start further off, and one pass of Calwatch's own
+  edge fit leaves 0.120 px median corner error on 20 px tags; a second pass from the first's
+  corners gives 0.076 px (decimation 1 with edge refinement: 0.110 px), so
+  :attr:`DetectorConfig.refine_passes` is 2 there. Tags of 24 px and more, found at decimation
+  2, get exactly the corners they got before these settings existed: no accuracy is traded.
 """
 
 from __future__ import annotations

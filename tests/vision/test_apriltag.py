@@ -2,13 +2,11 @@
 
 from __future__ import annotations
 
-import re
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
 
+from bench import nasa_photos
 from service.geometry import make_T, rvec_to_R
 from service.sim.render import render_frame
 from service.sim.scene import Scene, SimCamera, SimTag
@@ -16,7 +14,6 @@ from service.sim.truth import T_camera_tag, tag_corners_px
 from service.vision.apriltag import (
     DetectorConfig,
     TagDetectionFailed,
-    detect_corners,
     detect_tags,
     expected_corners_px,
     to_gray_u8,
@@ -25,14 +22,6 @@ from service.vision.camera import CameraModel
 
 W, H = 640, 480
 SIZE_M = 0.06
-NASA = (
-    Path(__file__).resolve().parents[2]
-    / ".."
-    / "shared"
-    / "data"
-    / "real"
-    / "apriltag_nasa_swarmathon"
-)
 
 
 def camera(model: str = "pinhole", fx: float = 900.0) -> CameraModel:
@@ -204,35 +193,28 @@ def test_bad_images_say_what_is_wrong() -> None:
     assert detect_tags(np.zeros((H, W), np.uint8), cam, size_m=SIZE_M) == []
 
 
-def _nasa_reference(txt: Path) -> list[tuple[int, np.ndarray]]:
-    out = []
-    for line in txt.read_text().splitlines():
-        nums = [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?", line)]
-        out.append(
-            (int(nums[0]), np.array(nums[1:9]).reshape(4, 2) - 0.5)
-        )  # to OpenCV's convention
-    return out
+@pytest.fixture(scope="module")
+def nasa() -> None:
+    if not nasa_photos.photos():
+        pytest.skip(f"the NASA Swarmathon photos are not at {nasa_photos.NASA} (../shared absent)")
 
 
-def test_nasa_swarmathon_photos_find_46_of_47_reference_tags() -> None:
-    cfg = DetectorConfig(quad_decimate=1.0, refine_edges=False)
-    found = total = 0
-    for jpg in sorted(NASA.glob("*.jpg")):
-        gray = cv2.imread(str(jpg), cv2.IMREAD_GRAYSCALE)
-        dets = detect_corners(gray, cfg)
-        for tag_id, ref in _nasa_reference(jpg.with_suffix(".txt")):
-            total += 1
-            # apriltag's p[0..3] order is our (1, 0, 3, 2): compare the corners as a set.
-            found += any(
-                d.tag_id == tag_id
-                and np.max(
-                    np.min(np.linalg.norm(d.corners_px[:, None] - ref[None], axis=2), axis=1)
-                )
-                < 0.5
-                for d in dets
-            )
+def test_nasa_photos_through_the_daemons_detection_find_46_of_47(nasa: None) -> None:
+    """The fixed-camera path the pipeline runs, with the detection settings the daemon ships."""
+    found, total, dists = nasa_photos.daemon_found()
     assert total == 47
-    assert found >= 46
+    assert found >= 46  # measured: 46
+    assert np.median(dists) < 0.4  # measured: 0.25 px from upstream's unrefined corners
+    # the settings it shipped before (decimate 2, AprilTag's edge refinement) through the
+    # same path: measured 33
+    old, _, _ = nasa_photos.daemon_found({"decimate": 2, "refine_edges": True})
+    assert old <= 40
+
+
+def test_nasa_photos_whole_frame_with_small_min_tag_px(nasa: None) -> None:
+    """With no expected place, min_tag_px decides; 12 px covers these photos' smallest tags."""
+    assert nasa_photos.whole_frame_found({"min_tag_px": 12})[0] >= 46  # measured: 46
+    assert nasa_photos.whole_frame_found()[0] <= 35  # decimation 2: measured 25
 
 
 def test_threads_detect_independently() -> None:

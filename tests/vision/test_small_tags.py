@@ -1,0 +1,137 @@
+"""Small tags on rendered frames: the automatic detector settings against fixed ones.
+
+One tag36h11 tag per 480x360 frame (service.sim's default imaging: blur, noise, vignetting),
+tilted up to 0.9 rad, its face-on side in pixels set by its distance; every tag is searched in
+its predicted region, as a fixed camera's detection thread does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from service.geometry import make_T, rvec_to_R
+from service.sim import Scene, SimCamera, SimTag, T_camera_tag, render_frame, tag_corners_px
+from service.vision.apriltag import (
+    DetectionSettings,
+    DetectorConfig,
+    detect_tags,
+    expected_corners_px,
+)
+from service.vision.camera import CameraModel
+from service.vision.detector_config import DECIMATE_2_MIN_SIDE_PX, shortest_side_px
+
+W, H, FX = 480, 360, 800.0
+SIZE_M = 0.06
+N = 12  # frames per size
+Frame = tuple[np.ndarray, np.ndarray, np.ndarray]  # image, true corners (4, 2), expected (4, 2)
+
+
+def _camera() -> CameraModel:
+    K = np.array([[FX, 0, (W - 1) / 2], [0, FX, (H - 1) / 2], [0, 0, 1.0]])
+    return CameraModel(model="pinhole", width=W, height=H, K=K, dist=np.array([0.003, 0, 0, 0, 0]))
+
+
+def _frames(side_px: float) -> list[Frame]:
+    cam = _camera()
+    out = []
+    for s in range(N):
+        rng = np.random.default_rng(int(1000 * side_px) + s)
+        z = FX * SIZE_M / side_px
+        tilt, az = rng.uniform(0, 0.9), rng.uniform(0, 2 * np.pi)
+        R = rvec_to_R([np.pi, 0, 0]) @ rvec_to_R(
+            [tilt * np.cos(az), tilt * np.sin(az), rng.uniform(-np.pi, np.pi)]
+        )
+        T = make_T(R, [rng.uniform(-0.1, 0.1) * z, rng.uniform(-0.1, 0.1) * z, z])
+        sc = Scene(
+            cameras=(
+                SimCamera(camera_id="c", model=cam, parent="base", T_parent_camera=np.eye(4)),
+            ),
+            tags=(SimTag(tag_id=3, size_m=SIZE_M, parent="base", T_parent_tag=T),),
+            table_z_m=None,
+            texture_seed=s,
+        )
+        img = render_frame(sc, "c", np.eye(4), 0.0, rng)
+        truth = tag_corners_px(sc, "c", np.eye(4), 0.0)[3]
+        expected = expected_corners_px(cam, T_camera_tag(sc, "c", 3, np.eye(4), 0.0), SIZE_M)
+        out.append((img, truth, expected))
+    return out
+
+
+@pytest.fixture(scope="module")
+def frames() -> dict[float, list[Frame]]:
+    return {side: _frames(side) for side in (16.0, 20.0, 40.0)}
+
+
+def _run(
+    frames: list[Frame], cfg: DetectorConfig | DetectionSettings
+) -> tuple[int, list[float], list[np.ndarray]]:
+    """(tags found within 2 px, median corner error px of each, corners of each frame)."""
+    cam = _camera()
+    found, errs, corners = 0, [], []
+    for img, truth, expected in frames:
+        dets = detect_tags(img, cam, size_m=SIZE_M, cfg=cfg, expected_px={3: expected})
+        c = dets[0].corners_px if dets else np.full((4, 2), np.nan)
+        corners.append(c)
+        e = np.linalg.norm(c - truth, axis=1)
+        if dets and e.max() < 2.0:
+            found += 1
+            errs.append(float(np.median(e)))
+    return found, errs, corners
+
+
+def test_auto_settings_find_the_16_px_tags_that_decimation_2_misses(
+    frames: dict[float, list[Frame]],
+) -> None:
+    auto, _, _ = _run(frames[16.0], DetectionSettings())
+    old, _, _ = _run(frames[16.0], DetectorConfig())  # the daemon's fixed settings before
+    edges, _, _ = _run(frames[16.0], DetectionSettings(decimate=1.0, refine_edges=True))
+    # measured: 10 / 2 / 1 of 12
+    assert auto >= 0.75 * N
+    assert old <= 0.4 * N
+    assert edges <= 0.4 * N  # AprilTag's edge refinement at decimation 1 loses small tags
+
+
+def test_small_tags_keep_a_tenth_of_a_pixel_with_two_refinement_passes(
+    frames: dict[float, list[Frame]],
+) -> None:
+    found, errs, _ = _run(frames[20.0], DetectionSettings())
+    one_pass = replace(DetectionSettings().attempts(20.0)[0], refine_passes=1)
+    _, errs_1, _ = _run(frames[20.0], one_pass)
+    # measured: 12 of 12, median 0.076 px (0.120 px with one pass)
+    assert found == N
+    assert np.median(errs) <= 0.1
+    assert np.median(errs) < np.median(errs_1)
+
+
+def test_tags_over_24_px_get_the_fast_settings_and_the_same_corners(
+    frames: dict[float, list[Frame]],
+) -> None:
+    assert all(shortest_side_px(e) >= DECIMATE_2_MIN_SIDE_PX for _, _, e in frames[40.0])
+    found, errs, auto = _run(frames[40.0], DetectionSettings())
+    _, _, fixed = _run(frames[40.0], DetectorConfig())
+    assert found == N and np.median(errs) <= 0.05
+    for a, f in zip(auto, fixed, strict=True):
+        np.testing.assert_array_equal(a, f)
+
+
+def test_settings_follow_the_expected_size_and_the_fixed_keys() -> None:
+    auto = DetectionSettings()
+    assert [(c.quad_decimate, c.refine_edges) for c in auto.attempts(40.0)] == [
+        (2.0, True),
+        (1.0, False),
+    ]
+    assert [(c.quad_decimate, c.refine_edges, c.refine_passes) for c in auto.attempts(18.0)] == [
+        (1.0, False, 2)
+    ]
+    assert auto.attempts(None) == auto.attempts(auto.min_tag_px)
+    assert DetectionSettings(min_tag_px=12.0).attempts(None)[0].quad_decimate == 1.0
+    fixed = DetectionSettings(decimate=2.0, refine_edges=False)
+    assert [(c.quad_decimate, c.refine_edges) for c in fixed.attempts(10.0)] == [(2.0, False)]
+    assert auto.attempts(40.0)[0] == DetectorConfig()
+    with pytest.raises(ValueError, match="decimate"):
+        DetectionSettings(decimate=0.5)
+    with pytest.raises(ValueError, match="min_tag_px"):
+        DetectionSettings(min_tag_px=0.0)

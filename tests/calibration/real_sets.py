@@ -1,0 +1,285 @@
+"""Calwatch, plain OpenCV and the published result on the real sets of ``tests/data/real``.
+
+Each ``*_figures`` function loads one set, detects its target, runs Calwatch's public API and
+plain OpenCV on the same detections, and returns the figures next to the published ones (a
+dict of plain numbers). ``test_real_sets.py`` asserts on them; run this file to print the
+README's table::
+
+    .venv/bin/python tests/calibration/real_sets.py
+
+Chessboards: Calwatch's detector (``service.vision``) finds ChArUco boards only, so a
+chessboard's inner corners come from ``cv2.findChessboardCorners`` + ``cornerSubPix`` and enter
+Calwatch as the ChArUco corners of a board one square larger each way (ids row-major, as
+``tests/calibration/test_intrinsics.py`` does for OpenCV's left images); both solvers then get
+exactly the same corners.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from service.calibration.handeye import calibrate_handeye
+from service.calibration.intrinsics import IntrinsicsConfig, calibrate_intrinsics
+from service.calibration.stereo import stereo_calibrate
+from service.geometry import R_to_rvec, T_from_rvec_tvec, invert, rotation_angle_rad
+from service.vision.camera import CameraModel
+from service.vision.charuco import CharucoDetection, CharucoFrames, board_pose
+from service.vision.targets import CharucoSpec
+
+Array = NDArray[np.float64]
+DATA = Path(__file__).resolve().parents[1] / "data" / "real"
+SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real"
+
+
+def chessboard_spec(inner: tuple[int, int], square_m: float) -> CharucoSpec:
+    """The ChArUco spec whose corners are a chessboard's ``inner`` = (cols, rows) corners."""
+    return CharucoSpec(
+        squares_x=inner[0] + 1,
+        squares_y=inner[1] + 1,
+        square_length_m=square_m,
+        marker_length_m=square_m / 2,
+        dictionary="DICT_4X4_50",
+    )
+
+
+def chessboard_detection(
+    path: Path, inner: tuple[int, int], win: int, eps: float = 0.1
+) -> CharucoDetection:
+    """The chessboard's inner corners (N, 2) px in ``path``, as a ChArUco detection (ids 0..N-1).
+
+    ``win``: half-size of cornerSubPix's window in px. Raises ValueError when the board is
+    not found.
+    """
+    gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if gray is None:
+        raise ValueError(f"{path}: not an image")
+    ok, c = cv2.findChessboardCorners(gray, inner)
+    if not ok:
+        raise ValueError(f"{path}: no {inner[0]}x{inner[1]} chessboard found")
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, eps)
+    c = cv2.cornerSubPix(gray, c, (win, win), (-1, -1), crit)
+    n = inner[0] * inner[1]
+    h, w = gray.shape
+    return CharucoDetection(
+        ids=np.arange(n),
+        corners_px=c.reshape(-1, 2).astype(np.float64),
+        n_markers=0,
+        image_size=(w, h),
+    )
+
+
+def _frames(dets: list[CharucoDetection], names: list[str]) -> CharucoFrames:
+    return CharucoFrames(
+        indices=tuple(range(len(dets))),
+        names=tuple(names),
+        detections=tuple(dets),
+        dropped=(),
+        image_size=dets[0].image_size,
+    )
+
+
+def pose_error(A: Array, B: Array) -> tuple[float, float]:
+    """(translation mm, rotation deg) between two 4x4 poses."""
+    dt = float(np.linalg.norm(A[:3, 3] - B[:3, 3])) * 1e3
+    return dt, float(np.degrees(rotation_angle_rad(A[:3, :3], B[:3, :3])))
+
+
+# --- ViSP Franka eye-in-hand ----------------------------------------------------------------
+
+
+def visp_eye_in_hand_figures() -> dict[str, Any]:
+    """Hand-eye on ViSP's 8 Franka poses: Calwatch, cv2.calibrateHandEye, ViSP's published eMc."""
+    d = DATA / "visp_franka_eye_in_hand"
+    exp = json.loads((d / "expected.json").read_text())
+    spec = chessboard_spec((9, 6), exp["board"]["square_length_m"])
+    c = exp["camera"]
+    cam = CameraModel(
+        model="pinhole",
+        width=c["width"],
+        height=c["height"],
+        K=np.array([[c["fx"], 0, c["cx"]], [0, c["fy"], c["cy"]], [0, 0, 1]]),
+        dist=np.zeros(5),
+    )
+    Ts, dets = [], []
+    for i in range(1, 9):
+        dets.append(chessboard_detection(d / f"franka_image-{i}.png", (9, 6), 11, 0.001))
+        v = np.array(yaml.safe_load((d / f"franka_pose_rPe_{i}.yaml").read_text())["data"])
+        v = v.ravel()
+        Ts.append(T_from_rvec_tvec(v[3:], v[:3]))  # ViSP pose vector: t (m), theta-u (rad)
+    published = np.array(exp["T_ee_camera"])
+    t0 = time.perf_counter()
+    r = calibrate_handeye(Ts, dets, cam, spec, setup="eye-in-hand")
+    elapsed = time.perf_counter() - t0
+    C = [board_pose(det, spec, cam).T_camera_board for det in dets]
+    cv: dict[str, tuple[float, float]] = {}
+    for name, flag in (("tsai", cv2.CALIB_HAND_EYE_TSAI), ("park", cv2.CALIB_HAND_EYE_PARK)):
+        R, t = cv2.calibrateHandEye(
+            [T[:3, :3] for T in Ts],
+            [T[:3, 3] for T in Ts],
+            [T[:3, :3] for T in C],
+            [T[:3, 3] for T in C],
+            method=flag,
+        )
+        X = np.eye(4)
+        X[:3, :3], X[:3, 3] = R, np.asarray(t).ravel()
+        cv[name] = pose_error(X, published)
+    return {
+        "n_views": len(dets),
+        "calwatch_method": r.method,
+        "calwatch_rms_px": r.rms_px,
+        "calwatch_err_mm_deg": pose_error(r.X, published),
+        "calwatch_sigma_mm": r.sigma_translation_mm,
+        "calwatch_sigma_deg": r.sigma_rotation_deg,
+        "calwatch_initial_err_mm_deg": {s.method: pose_error(s.X, published) for s in r.initial},
+        "opencv_err_mm_deg": cv,
+        "visp_residual_mm_deg": (
+            exp["visp_mean_residual_translation_m"] * 1e3,
+            exp["visp_mean_residual_rotation_deg"],
+        ),
+        "seconds": elapsed,
+    }
+
+
+# --- Bouguet's stereo example -------------------------------------------------------------
+
+
+def bouguet_stereo_figures() -> dict[str, Any]:
+    """T_right_left (mm, rad) of Calwatch and cv2.stereoCalibrate against Bouguet's result."""
+    d = DATA / "bouguet_stereo_example5"
+    exp = json.loads((d / "expected.json").read_text())
+    inner = tuple(exp["pattern_size_inner_corners"])
+    spec = chessboard_spec((inner[0], inner[1]), exp["square_length_m"])
+    left = [chessboard_detection(d / f"left{n}.jpg", (9, 6), 5) for n in exp["pairs"]]
+    right = [chessboard_detection(d / f"right{n}.jpg", (9, 6), 5) for n in exp["pairs"]]
+    cfg = IntrinsicsConfig(outlier_floor_px=10.0)
+    t0 = time.perf_counter()
+    cl = calibrate_intrinsics(_frames(left, exp["pairs"]), spec, "pinhole", config=cfg).camera
+    cr = calibrate_intrinsics(_frames(right, exp["pairs"]), spec, "pinhole", config=cfg).camera
+    s = stereo_calibrate(cl, cr, list(zip(left, right, strict=True)), spec)
+    elapsed = time.perf_counter() - t0
+    T_rl = invert(s.T_left_right)
+    # plain OpenCV on the same corners: calibrateCamera per camera, then stereoCalibrate
+    obj = [spec.corners_board()[det.ids].astype(np.float32) for det in left]
+    lp = [det.corners_px.astype(np.float32) for det in left]
+    rp = [det.corners_px.astype(np.float32) for det in right]
+    size = left[0].image_size
+    _, K1, D1, _, _ = cv2.calibrateCamera(obj, lp, size, None, None)
+    _, K2, D2, _, _ = cv2.calibrateCamera(obj, rp, size, None, None)
+    rms_cv, *_, R, T, _, _ = cv2.stereoCalibrate(
+        obj, lp, rp, K1, D1, K2, D2, size, flags=cv2.CALIB_FIX_INTRINSIC
+    )
+    return {
+        "n_pairs": s.n_pairs,
+        "calwatch_T_mm": (T_rl[:3, 3] * 1e3).tolist(),
+        "calwatch_om_rad": R_to_rvec(T_rl[:3, :3]).tolist(),
+        "calwatch_baseline_mm": s.baseline_m * 1e3,
+        "calwatch_rms_px": s.rms_px,
+        "calwatch_sigma_t_mm": s.sigma_t_mm.tolist(),
+        "calwatch_sigma_baseline_mm": s.sigma_baseline_mm,
+        "calwatch_square_ratio": s.square.ratio,
+        "calwatch_square_passed": s.square.passed,
+        "opencv_T_mm": (np.asarray(T).ravel() * 1e3).tolist(),
+        "opencv_om_rad": R_to_rvec(R).tolist(),
+        "opencv_baseline_mm": float(np.linalg.norm(T)) * 1e3,
+        "opencv_rms_px": float(rms_cv),
+        "published_T_mm": exp["T_mm"],
+        "published_T_pm_mm": exp["T_pm_mm"],
+        "published_om_rad": exp["om_rad"],
+        "published_om_pm_rad": exp["om_pm_rad"],
+        "published_baseline_mm": float(np.linalg.norm(exp["T_mm"])),
+        "seconds": elapsed,
+    }
+
+
+# --- OpenCV's left chessboard images (../shared, when present) ------------------------------
+
+
+def opencv_left_intrinsics_figures() -> dict[str, Any]:
+    """fx, fy, cx, cy, rms on OpenCV's 13 left images: Calwatch, calibrateCamera, published."""
+    d = SHARED / "opencv_chessboard_stereo"
+    exp = json.loads((d / "expected.json").read_text())
+    spec = chessboard_spec((9, 6), 1.0)
+    dets = [chessboard_detection(d / n, (9, 6), 5) for n in exp["images"]]
+    r = calibrate_intrinsics(
+        _frames(dets, exp["images"]),
+        spec,
+        "pinhole",
+        config=IntrinsicsConfig(outlier_floor_px=10.0),
+    )
+    obj = [spec.corners_board()[det.ids].astype(np.float32) for det in dets]
+    img = [det.corners_px.astype(np.float32) for det in dets]
+    rms_cv, K, _, _, _ = cv2.calibrateCamera(obj, img, dets[0].image_size, None, None)
+    Kp = np.array(exp["camera_matrix"])
+    return {
+        "calwatch": [*_fxfycxcy(r.camera.K), r.rms_px],
+        "opencv": [*_fxfycxcy(np.asarray(K)), float(rms_cv)],
+        "published": [*_fxfycxcy(Kp), exp["rms"]],
+    }
+
+
+def _fxfycxcy(K: Array) -> list[float]:
+    return [float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])]
+
+
+def _fmt(v: Any, nd: int = 2) -> str:
+    return ", ".join(f"{x:.{nd}f}" for x in v)
+
+
+def main() -> None:
+    """Print the README table's rows (markdown) from fresh runs."""
+    rows = []
+    h = visp_eye_in_hand_figures()
+    cw, cs = h["calwatch_err_mm_deg"], (h["calwatch_sigma_mm"], h["calwatch_sigma_deg"])
+    rows.append(
+        "| `visp_franka_eye_in_hand` (ViSP, 8 views, chessboard 9x6, factory pinhole) | "
+        "T_ee_camera vs ViSP's published eMc (mm / deg) | "
+        f"{cw[0]:.2f} / {cw[1]:.2f} (refined, rms {h['calwatch_rms_px']:.2f} px; "
+        f"claimed 1-sigma {cs[0]:.2f} / {cs[1]:.2f}) | "
+        f"Tsai {h['opencv_err_mm_deg']['tsai'][0]:.2f} / {h['opencv_err_mm_deg']['tsai'][1]:.2f}"
+        f", Park {h['opencv_err_mm_deg']['park'][0]:.2f} / "
+        f"{h['opencv_err_mm_deg']['park'][1]:.2f} | 0 / 0 (ViSP's own residual "
+        f"{h['visp_residual_mm_deg'][0]:.2f} / {h['visp_residual_mm_deg'][1]:.2f}) |"
+    )
+    s = bouguet_stereo_figures()
+    rows.append(
+        f"| `bouguet_stereo_example5` ({s['n_pairs']} pairs, chessboard 9x6, 30 mm) | "
+        "T_right_left (mm); baseline (mm); rms (px) | "
+        f"({_fmt(s['calwatch_T_mm'], 3)}); {s['calwatch_baseline_mm']:.3f}; "
+        f"{s['calwatch_rms_px']:.3f} | ({_fmt(s['opencv_T_mm'], 3)}); "
+        f"{s['opencv_baseline_mm']:.3f}; {s['opencv_rms_px']:.3f} | "
+        f"({_fmt(s['published_T_mm'], 3)}) +- ({_fmt(s['published_T_pm_mm'], 3)}); "
+        f"{s['published_baseline_mm']:.3f}; 14 pairs |"
+    )
+    rows.append(
+        "| same | om of T_right_left (rad) | "
+        f"({_fmt(s['calwatch_om_rad'], 5)}) | ({_fmt(s['opencv_om_rad'], 5)}) | "
+        f"({_fmt(s['published_om_rad'], 5)}) +- ({_fmt(s['published_om_pm_rad'], 5)}) |"
+    )
+    if (SHARED / "opencv_chessboard_stereo").is_dir():
+        o = opencv_left_intrinsics_figures()
+        rows.append(
+            "| `../shared/.../opencv_chessboard_stereo` left (13 views) | fx, fy, cx, cy (px); "
+            f"rms (px) | {_fmt(o['calwatch'][:4])}; {o['calwatch'][4]:.4f} | "
+            f"{_fmt(o['opencv'][:4])}; {o['opencv'][4]:.4f} | "
+            f"{_fmt(o['published'][:4])}; {o['published'][4]:.4f} |"
+        )
+    print("| set | figure | Calwatch | plain OpenCV, same detections | published |")
+    print("| --- | --- | --- | --- | --- |")
+    for row in rows:
+        print(row)
+    print(
+        f"(hand-eye solve {h['seconds']:.1f} s, stereo solve {s['seconds']:.1f} s)", file=sys.stderr
+    )
+
+
+if __name__ == "__main__":
+    main()

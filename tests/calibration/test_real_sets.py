@@ -1,0 +1,67 @@
+"""Calwatch against published results on the real sets of tests/data/real (see real_sets.py)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+from real_sets import bouguet_stereo_figures, visp_eye_in_hand_figures
+
+
+@pytest.fixture(scope="module")
+def visp() -> dict[str, Any]:
+    return visp_eye_in_hand_figures()
+
+
+@pytest.fixture(scope="module")
+def bouguet() -> dict[str, Any]:
+    return bouguet_stereo_figures()
+
+
+def test_visp_closed_form_reproduces_the_published_eye_in_hand(visp: dict[str, Any]) -> None:
+    assert visp["n_views"] == 8
+    # ViSP's solver and Park's closed form minimise the same rotation/translation residuals of
+    # AX = XB over the same 8 PnP poses; the only difference is the corners' sub-pixel
+    # refinement (ViSP's own detection vs ours), measured at 0.02 mm / 0.014 deg. 0.5 mm /
+    # 0.1 deg leaves room for another sub-pixel refiner and stays a tenth of the 5.4 mm /
+    # 0.46 deg that ViSP reports as the residual of its own estimate.
+    for name, (dt, dr) in (
+        ("calwatch park", visp["calwatch_initial_err_mm_deg"]["park"]),
+        ("opencv park", visp["opencv_err_mm_deg"]["park"]),
+    ):
+        assert dt < 0.5 and dr < 0.1, (name, dt, dr)
+
+
+def test_visp_refined_eye_in_hand_is_honest_about_its_distance_from_the_published(
+    visp: dict[str, Any],
+) -> None:
+    # The factory intrinsics have no distortion, so the refinement (reprojection error) bends
+    # the hand-eye to absorb the lens; ViSP says its own estimate is good to 5.4 mm / 0.46 deg.
+    # What must hold: the published result lies within 2 of Calwatch's reported 1-sigma (the
+    # uncertainty is honest), and the translation within twice ViSP's own residual.
+    dt, dr = visp["calwatch_err_mm_deg"]
+    assert dt < 2 * visp["calwatch_sigma_mm"], (dt, visp["calwatch_sigma_mm"])
+    assert dr < 2 * visp["calwatch_sigma_deg"], (dr, visp["calwatch_sigma_deg"])
+    assert dt < 2 * visp["visp_residual_mm_deg"][0]
+    assert visp["calwatch_rms_px"] < 6.0  # closed forms give 5.8-6.2 px; refining may not worsen
+
+
+def test_bouguet_stereo_matches_the_published_pair(bouguet: dict[str, Any]) -> None:
+    assert bouguet["n_pairs"] == 13
+    # Bouguet's +- is about 3 sigma of his 14-pair solve; ours differs only in the missing pair
+    # 10, automatic corners and fixed per-camera intrinsics, so each component must fall inside
+    # that interval (for Calwatch and for plain OpenCV alike), the baseline within T_x's.
+    pT, pmT = np.array(bouguet["published_T_mm"]), np.array(bouguet["published_T_pm_mm"])
+    po, pmo = np.array(bouguet["published_om_rad"]), np.array(bouguet["published_om_pm_rad"])
+    for who in ("calwatch", "opencv"):
+        dT = np.abs(np.array(bouguet[f"{who}_T_mm"]) - pT)
+        do = np.abs(np.array(bouguet[f"{who}_om_rad"]) - po)
+        assert np.all(dT <= pmT), (who, dT)
+        assert np.all(do <= pmo), (who, do)
+        db = abs(bouguet[f"{who}_baseline_mm"] - bouguet["published_baseline_mm"])
+        assert db <= pmT[0], (who, db)
+    # the 30 mm square, triangulated through the calibrated pair, agrees with the print
+    assert bouguet["calwatch_square_passed"]
+    assert abs(bouguet["calwatch_square_ratio"] - 1) < 0.005
+    assert bouguet["calwatch_rms_px"] < 0.3

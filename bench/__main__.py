@@ -43,6 +43,7 @@ ROOT = HERE.parent
 #: benchmarks, and shortens the last one's budget, at ``TOTAL_BUDGET_S``.
 BUDGETS: dict[str, tuple[float, bool]] = {
     "alerts": (60.0, False),
+    "cli": (60.0, True),
     "detection": (120.0, False),
     "drift": (90.0, True),
     "fleet": (150.0, False),

@@ -8,7 +8,10 @@ from __future__ import annotations
 
 import typer
 
+from service.cli._common import Group
+
 app = typer.Typer(
+    cls=Group,
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,

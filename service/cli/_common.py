@@ -1,4 +1,4 @@
-"""Helpers shared by CLI commands: failing with one clear line, atomic writes."""
+"""Helpers shared by CLI commands: failing with one clear line, atomic writes, the group class."""
 
 from __future__ import annotations
 
@@ -6,11 +6,29 @@ import os
 import sys
 import tempfile
 from pathlib import Path
-from typing import NoReturn
+from typing import Any, NoReturn
+
+from typer.core import TyperGroup
 
 EXIT_OK = 0
 EXIT_QUALITY = 1
 EXIT_BAD_INPUT = 2
+
+
+class Group(TyperGroup):
+    """Every ``calwatch`` command group (``typer.Typer(cls=Group)``): its help option defaults
+    to False instead of None.
+
+    Typer validates a parameter's value through pydantic unless it is a bool, so a parent
+    group's help flag left at None made every ``calwatch <group> <command> --help`` import
+    pydantic for nothing: about 0.08 s of the 0.5 s budget of CPU (``python -m bench cli``).
+    """
+
+    def get_help_option(self, ctx: Any) -> Any:
+        opt = super().get_help_option(ctx)
+        if opt is not None and opt.default is None:
+            opt.default = False
+        return opt
 
 
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> NoReturn:

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import typer
 
-from service.cli._common import EXIT_QUALITY, fail, write_atomic
+from service.cli._common import EXIT_QUALITY, Group, fail, write_atomic
 
 if TYPE_CHECKING:
     from service.cli.calibrate_inputs import Frame, Sampling, Source
@@ -30,7 +30,9 @@ if TYPE_CHECKING:
     from service.vision.targets import CharucoSpec
 
 app = typer.Typer(
-    no_args_is_help=True, help="Offline ChArUco calibration: intrinsics, hand-eye, stereo."
+    cls=Group,
+    no_args_is_help=True,
+    help="Offline ChArUco calibration: intrinsics, hand-eye, stereo.",
 )
 
 T = TypeVar("T")

@@ -8,14 +8,14 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from service.cli._common import fail
+from service.cli._common import Group, fail
 from service.cli._daemon import settings_or_exit
 from service.errors import InvalidConfig
 
 if TYPE_CHECKING:
     from service.config import Settings
 
-app = typer.Typer(no_args_is_help=True, help="Configuration files.")
+app = typer.Typer(cls=Group, no_args_is_help=True, help="Configuration files.")
 
 
 @app.command("check")

@@ -7,10 +7,12 @@ from pathlib import Path
 
 import typer
 
-from service.cli._common import fail
+from service.cli._common import Group, fail
 from service.cli._daemon import describe_db_error, settings_or_exit
 
-app = typer.Typer(no_args_is_help=True, help="Database schema: upgrade, downgrade, current.")
+app = typer.Typer(
+    cls=Group, no_args_is_help=True, help="Database schema: upgrade, downgrade, current."
+)
 
 ConfigOpt = typer.Option(..., "--config", help="The configuration file (its database_url).")
 

@@ -8,7 +8,11 @@ from typing import Any
 
 import typer
 
-app = typer.Typer(no_args_is_help=True, help="Simulated rig: rendered frames, robot, capture.")
+from service.cli._common import Group
+
+app = typer.Typer(
+    cls=Group, no_args_is_help=True, help="Simulated rig: rendered frames, robot, capture."
+)
 
 
 @app.command("robot-bridge")

@@ -7,7 +7,9 @@ import secrets
 
 import typer
 
-app = typer.Typer(no_args_is_help=True, help="API tokens.")
+from service.cli._common import Group
+
+app = typer.Typer(cls=Group, no_args_is_help=True, help="API tokens.")
 
 
 @app.command("new")

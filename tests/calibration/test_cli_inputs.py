@@ -155,7 +155,7 @@ def test_video_file(views: Views, files: dict[str, Path], fourcc: str, ext: str)
 def _image_msg(store: Any, img: np.ndarray, t: float, encoding: str) -> Any:
     T = store.types
     sec = int(t)
-    stamp = T["builtin_interfaces/msg/Time"](sec=sec, nanosec=int(round((t - sec) * 1e9)))
+    stamp = T["builtin_interfaces/msg/Time"](sec=sec, nanosec=round((t - sec) * 1e9))
     ros1 = "seq" in T["std_msgs/msg/Header"].__dataclass_fields__
     header = T["std_msgs/msg/Header"](**({"seq": 0} if ros1 else {}), stamp=stamp, frame_id="cam")
     if encoding == "png":
@@ -206,7 +206,7 @@ def write_bag(
         for t, tp, im in msgs:
             msg = _image_msg(store, im, t, encoding)
             data = store.serialize_ros1(msg, msgtype) if ros1 else store.serialize_cdr(msg, msgtype)
-            writer.write(conns[tp], int(round((t + 1000.0) * 1e9)), data)
+            writer.write(conns[tp], round((t + 1000.0) * 1e9), data)
 
 
 @pytest.mark.parametrize(

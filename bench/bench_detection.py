@@ -6,10 +6,15 @@ normal, default imaging of service.sim (blur 0.6 px, read and shot noise, vignet
 frame has its own camera pose and noise seed.
 
 Detectors, each on every frame:
-- ``calwatch_whole``: ``vision.apriltag.detect_tags`` on the whole frame (AprilTag 3 at
-  quad_decimate 2, -0.5 px convention fix, edge-line corner refinement, IPPE_SQUARE pose);
+- ``calwatch_whole``: ``vision.apriltag.detect_tags`` on the whole frame with the detection
+  settings the daemon ships (``detection_settings`` of a rig with no ``detection`` key: a search
+  with no expected size takes ``min_tag_px``'s, i.e. AprilTag 3 at quad_decimate 2 with its
+  edge refinement), -0.5 px convention fix, edge-line corner refinement, IPPE_SQUARE pose;
 - ``calwatch_roi``: the same with the tags' expected corners (the fixed camera's case: padded
-  crops first, whole frame only for a tag not found);
+  crops first, with the settings for each tag's expected size, whole frame only for a tag not
+  found);
+- ``calwatch_roi_old_d2``: the same with the fixed settings the daemon had before
+  (``DetectorConfig()``: decimate 2 and AprilTag's edge refinement for every tag);
 - ``aruco`` and ``aruco_subpix``: OpenCV's ``ArucoDetector(DICT_APRILTAG_36h11)`` with no and
   with sub-pixel corner refinement;
 - ``pupil_d1`` / ``pupil_d2``: pupil-apriltags at quad_decimate 1 / 2, its corners shifted by
@@ -18,23 +23,31 @@ Figures: median time per frame (ms), recall (tags decoded within 4 px of the tru
 fully in view), median and p95 corner error (px), median translation error of each tag's
 IPPE_SQUARE pose (mm; 60 mm tags at about 1 m), all through the same PnP; and the pose noise
 (3-D RMS scatter over noise seeds) of one 60 mm tag at 1 m.
+Small tags (bench/small_tags.py, 12 rendered frames per size): recall and median corner error
+of the shipped settings and of the fixed ones the daemon had before (decimate 2, AprilTag's
+edge refinement), each tag searched in its predicted region.
 Real photos: of the 47 reference tags in ``shared/data/real/apriltag_nasa_swarmathon``, how
 many each detector finds (a detection whose four corners all lie within 1 px of a reference's).
+``calwatch_daemon`` is the daemon's own detection path (bench/nasa_photos.py: decode_gray,
+``detect_frame_tags`` with the settings it builds from the config, each tag expected at its
+reference) with the shipped defaults, ``calwatch_daemon_old_settings`` the same path with
+``detection: {decimate: 2, refine_edges: true}``; ``calwatch_whole_frame*`` what a whole-frame
+search with no expected size decodes, at the default ``min_tag_px`` and at 12 px.
 Timings share a 2-core machine with other work: read them as ratios from one run.
 """
 
 from __future__ import annotations
 
-import re
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
 import pupil_apriltags
 
+from bench import nasa_photos, small_tags
+from service.daemon.tag_detection import detection_settings
 from service.geometry import make_T, rvec_to_R
 from service.sim import (
     Scene,
@@ -47,8 +60,8 @@ from service.sim import (
 )
 from service.vision.apriltag import (
     APRILTAG_PIXEL_OFFSET_PX,
+    DetectionSettings,
     DetectorConfig,
-    detect_corners,
     detect_tags,
     expected_corners_px,
     tag_pose,
@@ -56,14 +69,6 @@ from service.vision.apriltag import (
 from service.vision.camera import CameraModel
 
 SIZE_M = 0.06
-NASA = (
-    Path(__file__).resolve().parents[1]
-    / ".."
-    / "shared"
-    / "data"
-    / "real"
-    / "apriltag_nasa_swarmathon"
-)
 Corners = dict[int, np.ndarray]
 
 
@@ -140,10 +145,21 @@ def _rows(
     t_err: list[float],
     found: int,
     total: int,
+    cpu: list[float] | None = None,
 ) -> list[dict[str, Any]]:
     e = np.concatenate(errs) if errs else np.array([np.nan])
     b = "detection"
+    cpu_rows = [
+        {
+            "benchmark": b,
+            "metric": f"{name}_cpu_per_frame",
+            "value": 1000 * float(np.median(cpu)),
+            "unit": "ms",
+            "note": "the calling thread's CPU time (less affected by a busy machine)",
+        }
+    ]
     return [
+        *(cpu_rows if cpu else []),
         {
             "benchmark": b,
             "metric": f"{name}_time_per_frame",
@@ -182,37 +198,95 @@ def _rows(
     ]
 
 
-def _nasa_reference(txt: Path) -> list[np.ndarray]:
-    refs = []
-    for line in txt.read_text().splitlines():
-        nums = [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?", line)]
-        refs.append(np.array(nums[1:9]).reshape(4, 2) - APRILTAG_PIXEL_OFFSET_PX)
-    return refs
+def _shipped() -> DetectionSettings:
+    """What the daemon builds for a camera whose rig config has no ``detection`` key."""
+    return detection_settings(nasa_photos.rig(), nasa_photos.CAMERA_ID)
 
 
-def _nasa(detectors: dict[str, Callable[[np.ndarray], list[np.ndarray]]]) -> list[dict[str, Any]]:
-    rows = []
-    images = sorted(NASA.glob("*.jpg"))
-    for name, det in detectors.items():
-        found = total = 0
-        for jpg in images:
-            gray = cv2.imread(str(jpg), cv2.IMREAD_GRAYSCALE)
-            got = det(gray)
-            for ref in _nasa_reference(jpg.with_suffix(".txt")):
-                total += 1
-                found += any(
-                    np.max(np.min(np.linalg.norm(c[:, None] - ref[None], axis=2), axis=1)) < 1.0
-                    for c in got
-                )
-        rows.append(
-            {
-                "benchmark": "detection",
-                "metric": f"nasa_{name}_found",
-                "value": found,
-                "unit": "tags",
-                "note": f"of {total} reference tags (target >= 46)",
-            }
+def _nasa_row(name: str, found: int, total: int, note: str = "") -> dict[str, Any]:
+    return {
+        "benchmark": "detection",
+        "metric": f"nasa_{name}_found",
+        "value": found,
+        "unit": "tags",
+        "note": f"of {total} reference tags (target >= 46){note}",
+    }
+
+
+def _nasa() -> list[dict[str, Any]]:
+    if not nasa_photos.photos():
+        return []
+    found, total, dists = nasa_photos.daemon_found()
+    rows = [
+        _nasa_row(
+            "calwatch_daemon",
+            found,
+            total,
+            f"; corners {np.median(dists):.2f} px median from upstream's (max {max(dists):.2f})",
         )
+    ]
+    old = nasa_photos.daemon_found({"decimate": 2, "refine_edges": True})
+    rows.append(_nasa_row("calwatch_daemon_old_settings", old[0], old[1]))
+    for name, det in (
+        ("calwatch_whole_frame", None),
+        ("calwatch_whole_frame_min12", {"min_tag_px": 12}),
+    ):
+        rows.append(_nasa_row(name, *nasa_photos.whole_frame_found(det)))
+    pupil = pupil_apriltags.Detector(families="tag36h11", quad_decimate=1.0, refine_edges=0)
+    aruco = _aruco(cv2.aruco.CORNER_REFINE_APRILTAG)  # as the data set's README measured
+    others: dict[str, Callable[[np.ndarray], list[np.ndarray]]] = {
+        "pupil_d1": lambda g: [
+            np.asarray(d.corners, float) - APRILTAG_PIXEL_OFFSET_PX for d in pupil.detect(g)
+        ],
+        "aruco_apriltag_refine": lambda g: list(aruco(g).values()),
+    }
+    for name, det in others.items():
+        found = total = 0
+        for jpg, refs in nasa_photos.photos():
+            got = det(cv2.imread(str(jpg), cv2.IMREAD_GRAYSCALE))
+            for _, ref in refs:
+                total += 1
+                found += any(nasa_photos.matches(c, ref) for c in got)
+        rows.append(_nasa_row(name, found, total))
+    return rows
+
+
+def _small_tags(n: int) -> list[dict[str, Any]]:
+    cam = small_tags.camera()
+    rows = []
+    for side in (16.0, 20.0, 24.0):
+        frames = small_tags.frames(side, n)
+        for name, cfg in (("calwatch_auto", _shipped()), ("calwatch_old_d2", DetectorConfig())):
+            found, errs = 0, []
+            for img, truth, expected in frames:
+                dets = detect_tags(
+                    img,
+                    cam,
+                    size_m=small_tags.SIZE_M,
+                    cfg=cfg,
+                    expected_px={small_tags.TAG_ID: expected},
+                )
+                if dets:
+                    e = np.linalg.norm(dets[0].corners_px - truth, axis=1)
+                    if e.max() < 2.0:
+                        found += 1
+                        errs.append(float(np.median(e)))
+            rows += [
+                {
+                    "benchmark": "detection",
+                    "metric": f"small{side:.0f}px_{name}_recall",
+                    "value": found / n,
+                    "unit": "",
+                    "note": f"{found}/{n} rendered tags of {side:.0f} px, predicted regions",
+                },
+                {
+                    "benchmark": "detection",
+                    "metric": f"small{side:.0f}px_{name}_corner_error_median",
+                    "value": float(np.median(errs)) if errs else float("nan"),
+                    "unit": "px",
+                    "note": "of the tags found",
+                },
+            ]
     return rows
 
 
@@ -231,7 +305,7 @@ def _pose_noise(n: int) -> list[dict[str, Any]]:
     ts: dict[str, list[np.ndarray]] = {"calwatch_roi": [], "pupil_d2": []}
     for seed in range(n):
         img = render_frame(sc, "c", np.eye(4), 0.0, np.random.default_rng(seed))
-        for d in detect_tags(img, cam, size_m=SIZE_M, expected_px=expected):
+        for d in detect_tags(img, cam, size_m=SIZE_M, cfg=_shipped(), expected_px=expected):
             ts["calwatch_roi"].append(d.T_cam_tag[:3, 3])
         c = pupil(img).get(5)
         pose = None if c is None else tag_pose(c, SIZE_M, cam)
@@ -257,7 +331,7 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
     cam = _camera()
     n = 6 if quick else 30
     frames = [_frame(1000 + s, cam) for s in range(n)]
-    cfg = DetectorConfig()
+    cfg = _shipped()
 
     # expected corners are computed outside the timed call (the service has them per camera)
     plain: dict[str, Callable[[np.ndarray], Corners]] = {
@@ -267,22 +341,29 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
         "pupil_d2": _pupil(2.0),
     }
     rows: list[dict[str, Any]] = []
-    for name in ("calwatch_whole", "calwatch_roi", *plain):
-        times, errs, t_err = [], [], []
+    for name in ("calwatch_whole", "calwatch_roi", "calwatch_roi_old_d2", *plain):
+        times, errs, t_err, cpu = [], [], [], []
         found = total = 0
         for img, truth, poses, sc in frames:
             if name.startswith("calwatch"):
                 expected = None
-                if name == "calwatch_roi":
+                if "roi" in name:
                     expected = {
                         t.tag_id: expected_corners_px(cam, poses[t.tag_id], SIZE_M) for t in sc.tags
                     }
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 got = {
                     d.tag_id: d.corners_px
-                    for d in detect_tags(img, cam, size_m=SIZE_M, cfg=cfg, expected_px=expected)
+                    for d in detect_tags(
+                        img,
+                        cam,
+                        size_m=SIZE_M,
+                        cfg=DetectorConfig() if name.endswith("old_d2") else cfg,
+                        expected_px=expected,
+                    )
                 }
                 times.append(time.perf_counter() - t0)
+                cpu.append(time.thread_time() - c0)
             else:
                 t0 = time.perf_counter()
                 got = plain[name](img)
@@ -302,20 +383,9 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
                     t_err.append(
                         1000 * float(np.linalg.norm(pose[0][:3, 3] - poses[tag_id][:3, 3]))
                     )
-        rows += _rows(name, times, errs, t_err, found, total)
+        rows += _rows(name, times, errs, t_err, found, total, cpu)
 
     rows += _pose_noise(8 if quick else 40)
-    nasa_cfg = DetectorConfig(quad_decimate=1.0, refine_edges=False)
-    pupil_nasa = pupil_apriltags.Detector(families="tag36h11", quad_decimate=1.0, refine_edges=0)
-    aruco_nasa = _aruco(cv2.aruco.CORNER_REFINE_APRILTAG)  # as the data set's README measured
-    rows += _nasa(
-        {
-            "calwatch_decimate1": lambda g: [d.corners_px for d in detect_corners(g, nasa_cfg)],
-            "pupil_d1": lambda g: [
-                np.asarray(d.corners, float) - APRILTAG_PIXEL_OFFSET_PX
-                for d in pupil_nasa.detect(g)
-            ],
-            "aruco_apriltag_refine": lambda g: list(aruco_nasa(g).values()),
-        }
-    )
+    rows += _small_tags(6 if quick else 12)
+    rows += _nasa()
     return rows

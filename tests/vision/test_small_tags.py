@@ -1,8 +1,6 @@
-"""Small tags on rendered frames: the automatic detector settings against fixed ones.
+"""Small tags on rendered frames (bench/small_tags.py): the automatic settings against fixed ones.
 
-One tag36h11 tag per 480x360 frame (service.sim's default imaging: blur, noise, vignetting),
-tilted up to 0.9 rad, its face-on side in pixels set by its distance; every tag is searched in
-its predicted region, as a fixed camera's detection thread does.
+Every tag is searched in its predicted region, as a fixed camera's detection thread does.
 """
 
 from __future__ import annotations
@@ -12,67 +10,33 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from service.geometry import make_T, rvec_to_R
-from service.sim import Scene, SimCamera, SimTag, T_camera_tag, render_frame, tag_corners_px
+from bench import small_tags
 from service.vision.apriltag import (
     DetectionSettings,
     DetectorConfig,
     detect_tags,
-    expected_corners_px,
 )
-from service.vision.camera import CameraModel
 from service.vision.detector_config import DECIMATE_2_MIN_SIDE_PX, shortest_side_px
 
-W, H, FX = 480, 360, 800.0
-SIZE_M = 0.06
 N = 12  # frames per size
-Frame = tuple[np.ndarray, np.ndarray, np.ndarray]  # image, true corners (4, 2), expected (4, 2)
-
-
-def _camera() -> CameraModel:
-    K = np.array([[FX, 0, (W - 1) / 2], [0, FX, (H - 1) / 2], [0, 0, 1.0]])
-    return CameraModel(model="pinhole", width=W, height=H, K=K, dist=np.array([0.003, 0, 0, 0, 0]))
-
-
-def _frames(side_px: float) -> list[Frame]:
-    cam = _camera()
-    out = []
-    for s in range(N):
-        rng = np.random.default_rng(int(1000 * side_px) + s)
-        z = FX * SIZE_M / side_px
-        tilt, az = rng.uniform(0, 0.9), rng.uniform(0, 2 * np.pi)
-        R = rvec_to_R([np.pi, 0, 0]) @ rvec_to_R(
-            [tilt * np.cos(az), tilt * np.sin(az), rng.uniform(-np.pi, np.pi)]
-        )
-        T = make_T(R, [rng.uniform(-0.1, 0.1) * z, rng.uniform(-0.1, 0.1) * z, z])
-        sc = Scene(
-            cameras=(
-                SimCamera(camera_id="c", model=cam, parent="base", T_parent_camera=np.eye(4)),
-            ),
-            tags=(SimTag(tag_id=3, size_m=SIZE_M, parent="base", T_parent_tag=T),),
-            table_z_m=None,
-            texture_seed=s,
-        )
-        img = render_frame(sc, "c", np.eye(4), 0.0, rng)
-        truth = tag_corners_px(sc, "c", np.eye(4), 0.0)[3]
-        expected = expected_corners_px(cam, T_camera_tag(sc, "c", 3, np.eye(4), 0.0), SIZE_M)
-        out.append((img, truth, expected))
-    return out
+Frame = small_tags.Frame
 
 
 @pytest.fixture(scope="module")
 def frames() -> dict[float, list[Frame]]:
-    return {side: _frames(side) for side in (16.0, 20.0, 40.0)}
+    return {side: small_tags.frames(side, N) for side in (16.0, 20.0, 40.0)}
 
 
 def _run(
     frames: list[Frame], cfg: DetectorConfig | DetectionSettings
 ) -> tuple[int, list[float], list[np.ndarray]]:
     """(tags found within 2 px, median corner error px of each, corners of each frame)."""
-    cam = _camera()
+    cam = small_tags.camera()
     found, errs, corners = 0, [], []
     for img, truth, expected in frames:
-        dets = detect_tags(img, cam, size_m=SIZE_M, cfg=cfg, expected_px={3: expected})
+        dets = detect_tags(
+            img, cam, size_m=small_tags.SIZE_M, cfg=cfg, expected_px={small_tags.TAG_ID: expected}
+        )
         c = dets[0].corners_px if dets else np.full((4, 2), np.nan)
         corners.append(c)
         e = np.linalg.norm(c - truth, axis=1)

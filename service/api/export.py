@@ -5,6 +5,9 @@ Layout (stable; every file written atomically, a version's folder created by one
     DIR/<rig>/v<id>/<camera>.calwatch.yaml   API.md's camera object (calwatch calibrate's format)
     DIR/<rig>/v<id>/<camera>.ros.yaml        ROS camera_info YAML (camera_calibration_parsers)
     DIR/<rig>/v<id>/<camera>.opencv.yaml     OpenCV FileStorage YAML
+    DIR/<rig>/v<id>/<camera>.cameramodel     mrcal's format (cameras mrcal can hold: not fisheye)
+    DIR/<rig>/v<id>/camchain.kalibr.yaml     Kalibr camchain of the cameras Kalibr can hold
+                                             (the others named in its first comment lines)
     DIR/<rig>/v<id>/report.json              GET .../calibrations/<id>/report
     DIR/<rig>/v<id>/report.html              the same page with its plots
     DIR/<rig>/v<id>/version.json             the version object (status as of the last export)
@@ -20,6 +23,7 @@ daemon on the same database), checking every ``interval_s``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -33,7 +37,15 @@ from typing import Any
 
 from service.api.render import version_json
 from service.api.reports import version_report_html, version_report_json
-from service.calibration.formats import to_calwatch_yaml, to_opencv_yaml, to_ros_yaml
+from service.calibration.formats import (
+    UnsupportedByFormat,
+    to_calwatch_yaml,
+    to_kalibr_yaml,
+    to_mrcal_cameramodel,
+    to_opencv_yaml,
+    to_ros_yaml,
+)
+from service.calibration.model import CameraCalibration
 from service.storage import Database, VersionRecord
 
 log = logging.getLogger("calwatch.export")
@@ -86,6 +98,24 @@ def all_versions(db: Database, rig_id: str) -> list[VersionRecord]:
     return sorted(out, key=lambda v: v.id)
 
 
+def _tool_files(cams: tuple[CameraCalibration, ...]) -> dict[str, str]:
+    """mrcal and Kalibr files of the cameras those formats can hold, by file name."""
+    out: dict[str, str] = {}
+    fits: list[CameraCalibration] = []
+    left_out: list[str] = []
+    for c in cams:
+        with contextlib.suppress(UnsupportedByFormat):  # a fisheye: mrcal has no such model
+            out[f"{c.camera_id}.cameramodel"] = to_mrcal_cameramodel(c)
+        try:
+            to_kalibr_yaml([c])
+            fits.append(c)
+        except UnsupportedByFormat as e:
+            left_out.append(f"# left out: {e.message}")
+    if fits:
+        out["camchain.kalibr.yaml"] = "".join(ln + "\n" for ln in left_out) + to_kalibr_yaml(fits)
+    return out
+
+
 def _write_version(rig_dir: Path, v: VersionRecord) -> bool:
     """The version's immutable files, in a folder that appears whole; False if it existed."""
     final = rig_dir / f"v{v.id}"
@@ -96,6 +126,8 @@ def _write_version(rig_dir: Path, v: VersionRecord) -> bool:
         for c in v.cameras:
             for fmt, dump in FORMATS.items():
                 (tmp / f"{c.camera_id}.{fmt}.yaml").write_text(dump(c), encoding="utf-8")
+        for name, text in _tool_files(v.cameras).items():
+            (tmp / name).write_text(text, encoding="utf-8")
         (tmp / "report.json").write_text(_dump(version_report_json(v)), encoding="utf-8")
         (tmp / "report.html").write_text(version_report_html(v), encoding="utf-8")
         for p in tmp.iterdir():

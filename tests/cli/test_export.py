@@ -114,6 +114,7 @@ def test_export_writes_every_version_and_points_active(
             expected = [
                 f"{cam}.{fmt}.yaml" for cam in CAMERAS for fmt in ("calwatch", "ros", "opencv")
             ]
+            expected += [f"{cam}.cameramodel" for cam in CAMERAS] + ["camchain.kalibr.yaml"]
             assert names == sorted([*expected, "report.html", "report.json", "version.json"])
             version = json.loads((rig_dir / f"v{v}" / "version.json").read_text())
             _check_version(rig_dir / f"v{v}", version)

@@ -4,17 +4,24 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any
 
 import numpy as np
-from fastapi import APIRouter, Path, Query
-from fastapi.responses import JSONResponse, Response
+from fastapi import APIRouter, Depends, Path, Query, Request
+from fastapi.responses import Response
 
 from service.api.auth import role
+from service.api.camera_files import (
+    CameraFormat,
+    ImportRoute,
+    camera_response,
+    deferred_file_error,
+    pending_poses,
+    select,
+)
 from service.api.context import Ctx, RigId
-from service.api.render import camera_json, version_json
+from service.api.render import version_json
 from service.api.schemas import CalibrationImport, CameraCalibrationIn, TagReferenceIn
-from service.calibration.formats import to_opencv_yaml, to_ros_yaml
 from service.calibration.model import PARENT_BASE, PARENT_EE, CameraCalibration, TagReference
 from service.errors import BadInput, NotFound
 from service.storage import RigRecord
@@ -75,57 +82,67 @@ def get_version(ctx: Ctx, rig: RigId, version_id: VersionId) -> dict[str, Any]:
         return version_json(uow.calibrations.get(rig, version_id))
 
 
+_FILE_TYPES = {"schema": {"type": "string"}}
+
+
 @router.get(
     "/{version_id}/cameras/{cam}",
     **role("read"),
-    responses={200: {"content": {"application/yaml": {}}}},
+    responses={
+        200: {"content": {"application/yaml": {}, "text/plain": {}}},
+    },
 )
 def get_camera(
     ctx: Ctx,
     rig: RigId,
     version_id: VersionId,
     cam: Annotated[str, Path(description="camera id")],
-    format: Literal["json", "ros", "opencv"] = "json",
+    format: CameraFormat = "json",
     width: Annotated[int | None, Query(gt=0, le=100_000)] = None,
     height: Annotated[int | None, Query(gt=0, le=100_000)] = None,
+    crop: Annotated[
+        str | None, Query(max_length=64, description="x,y,w,h: pixels of the full image")
+    ] = None,
 ) -> Response:
-    """One camera of a version, optionally rescaled to another resolution.
+    """One camera of a version, optionally cropped, then rescaled to another resolution.
 
-    Focal lengths and principal point scale per axis under the pixel-centre convention
-    (cx' = (cx + 0.5) * w'/w - 0.5); distortion is unchanged. ``ros`` is camera_info YAML,
-    ``opencv`` FileStorage YAML.
+    A crop ``x,y,w,h`` moves the principal point by (-x, -y); a rescale scales focal lengths and
+    principal point per axis under the pixel-centre convention (cx' = (cx + 0.5) * w'/w - 0.5);
+    distortion is unchanged. ``ros`` is camera_info YAML, ``opencv`` FileStorage YAML,
+    ``kalibr`` a one-camera camchain, ``mrcal`` a ``.cameramodel``.
     """
     with ctx.db.read() as uow:
         v = uow.calibrations.get(rig, version_id)
-    c = v.camera(cam)
-    if c is None:
+    if v.camera(cam) is None:
         raise NotFound(
             f"version {version_id} has no camera {cam!r}; it has "
             f"{', '.join(x.camera_id for x in v.cameras)}",
             details={"version_id": version_id, "camera_id": cam},
         )
-    if (width is None) != (height is None):
-        raise BadInput("give both width and height to rescale, or neither")
-    if width is not None and height is not None:
-        c = dataclasses.replace(c, intrinsics=c.intrinsics.scaled(width, height))
-    if format == "ros":
-        return Response(to_ros_yaml(c), media_type="application/yaml")
-    if format == "opencv":
-        return Response(to_opencv_yaml(c), media_type="application/yaml")
-    return JSONResponse(camera_json(c))
+    cams = select(v.cameras, camera=cam, width=width, height=height, crop=crop)
+    return camera_response(cams, format)
 
 
-@router.post("", status_code=201, **role("admin"))
 def import_version(
     ctx: Ctx,
     rig: RigId,
     body: CalibrationImport,
+    request: Request,
     activate: bool = False,
 ) -> dict[str, Any]:
-    """Import a version as a candidate (``?activate=true`` activates it in the same step)."""
+    """Import a version as a candidate (``?activate=true`` activates it in the same step).
+
+    The body is the import JSON, or whatever a GET returned for a version (the version object,
+    one camera, the LeRobot columns, a camera file of any format: ROS, OpenCV YAML/XML, Kalibr
+    camchain, mrcal, calwatch YAML). A camera whose file has no mounting keeps the one of the
+    active version.
+    """
+    pending = set(pending_poses(request))
     with ctx.db.write() as uow:
         r = uow.rigs.require(rig)
         cams = _cameras(r, body.cameras)
+        if pending:
+            cams = _keep_mountings(cams, pending, uow.calibrations.active(rig), rig)
         refs = _references(cams, body.tag_references)
         v = uow.calibrations.create(
             rig, cameras=cams, tag_references=refs, source="import", note=body.note
@@ -133,6 +150,47 @@ def import_version(
         if activate:
             v = uow.calibrations.activate(rig, v.id)
     return version_json(v)
+
+
+_import_role = role("admin")
+router.add_api_route(
+    "",
+    import_version,
+    methods=["POST"],
+    status_code=201,
+    dependencies=[*_import_role["dependencies"], Depends(deferred_file_error)],
+    openapi_extra={
+        **_import_role["openapi_extra"],
+        "requestBody": {
+            "content": {
+                "application/yaml": _FILE_TYPES,
+                "application/xml": _FILE_TYPES,
+                "text/plain": _FILE_TYPES,
+            }
+        },
+    },
+    route_class_override=ImportRoute,
+)
+
+
+def _keep_mountings(
+    cams: list[CameraCalibration], pending: set[str], active: Any, rig: str
+) -> list[CameraCalibration]:
+    """Cameras whose file gave no mounting take it from the active version."""
+    out = []
+    for c in cams:
+        if c.camera_id in pending:
+            prev = active.camera(c.camera_id) if active is not None else None
+            if prev is None:
+                raise BadInput(
+                    f"camera {c.camera_id}: the file gives no mounting (parent, T_parent_camera) "
+                    f"and rig {rig!r} has no active calibration of it to keep one from; import a "
+                    "file with the pose (calwatch, or opencv/kalibr/mrcal written by calwatch)",
+                    details={"camera_id": c.camera_id},
+                )
+            c = dataclasses.replace(c, parent=prev.parent, T_parent_camera=prev.T_parent_camera)
+        out.append(c)
+    return out
 
 
 @router.post("/{version_id}/activate", **role("admin"))

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Request
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 
 from service.api import gate as recording_gate
 from service.api.auth import role
+from service.api.camera_files import camera_response, select, version_with
 from service.api.context import Ctx, EpisodeIdPath, RigId
 from service.api.lerobot import lerobot_columns
 from service.api.render import episode_json, version_json
@@ -97,15 +99,31 @@ def get_episode(ctx: Ctx, rig: RigId, episode: EpisodeIdPath) -> dict[str, Any]:
         return episode_json(ep, uow.episodes.metrics(ep.pk))
 
 
-@router.get("/{episode}/calibration", **role("read"))
+@router.get(
+    "/{episode}/calibration",
+    **role("read"),
+    responses={200: {"content": {"application/yaml": {}, "text/plain": {}}}},
+)
 def episode_calibration(
-    ctx: Ctx, rig: RigId, episode: EpisodeIdPath, format: Literal["json", "lerobot"] = "json"
-) -> dict[str, Any]:
+    ctx: Ctx,
+    rig: RigId,
+    episode: EpisodeIdPath,
+    format: Literal["json", "ros", "opencv", "kalibr", "mrcal", "lerobot"] = "json",
+    camera: Annotated[str | None, Query(max_length=64, description="one camera's id")] = None,
+    width: Annotated[int | None, Query(gt=0, le=100_000)] = None,
+    height: Annotated[int | None, Query(gt=0, le=100_000)] = None,
+    crop: Annotated[
+        str | None, Query(max_length=64, description="x,y,w,h: pixels of the full image")
+    ] = None,
+) -> Response:
     """The calibration version pinned when the episode started.
 
     ``format=lerobot``: flat keys for a LeRobot ``meta/episodes`` row (``calibration/version``,
     ``calibration/<camera>/K`` row-major 9, ``.../dist``, ``.../T_base_camera`` or
     ``.../T_ee_camera`` row-major 16, ``.../width``, ``.../height``, ``.../model``).
+    ``ros``, ``opencv`` and ``mrcal`` hold one camera (``&camera=ID``); ``kalibr`` every camera
+    (or ``&camera=ID``'s). ``&crop=x,y,w,h`` (pixels of the full image) then
+    ``&width=&height=`` give the calibration of the cropped, resized image of one camera.
     """
     with ctx.db.read() as uow:
         ep = uow.episodes.get(rig, episode)
@@ -115,7 +133,17 @@ def episode_calibration(
                 details={"episode_id": episode},
             )
         v = uow.calibrations.get(rig, ep.calibration_version)
-    return lerobot_columns(v) if format == "lerobot" else version_json(v)
+    plain = camera is None and width is None and height is None and crop is None
+    if format == "json" and plain:
+        return JSONResponse(version_json(v))
+    if format == "lerobot" and plain:
+        return JSONResponse(lerobot_columns(v))
+    cams = select(v.cameras, camera=camera, width=width, height=height, crop=crop)
+    if format == "json":
+        return JSONResponse(version_with(v, cams))
+    if format == "lerobot":
+        return JSONResponse(lerobot_columns(dataclasses.replace(v, cameras=tuple(cams))))
+    return camera_response(cams, format)
 
 
 def _started(uow: UnitOfWork, rig: str, episode_id: str) -> bool:

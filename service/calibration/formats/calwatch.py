@@ -48,7 +48,10 @@ def pose_matrix(node: Any, where: str) -> np.ndarray:
         if isinstance(node, Mapping):
             M = None if node.get("matrix") is None else validate_T(node["matrix"])
             if node.get("translation") is not None or node.get("quaternion_xyzw") is not None:
-                Q = T_from_quat_xyzw(node.get("translation"), node.get("quaternion_xyzw"))
+                t, q = node.get("translation"), node.get("quaternion_xyzw")
+                if t is None or q is None:
+                    raise GeometryError("translation and quaternion_xyzw go together")
+                Q = T_from_quat_xyzw(t, q)
                 if M is None:
                     return Q
                 if float(np.max(np.abs(M - Q))) > _POSE_FORMS_TOL:

@@ -144,12 +144,15 @@ def kalibr_from_mapping(raw: Mapping[str, Any]) -> list[CameraCalibration]:
         if meta.get("T_parent_camera") is not None:
             T = pose_matrix(meta["T_parent_camera"], f"{where}.calwatch.T_parent_camera")
             parent = str(meta.get("parent") or "base")
-            if chain is not None and parent == ids[-1]:
-                if float(np.max(np.abs(chain - T))) > _CHAIN_TOL:
-                    raise InvalidCalibrationFile(
-                        f"{where}: T_cn_cnm1 and the calwatch block's T_parent_camera disagree; "
-                        "remove the calwatch block to use Kalibr's chain"
-                    )
+            if (
+                chain is not None
+                and parent == ids[-1]
+                and float(np.max(np.abs(chain - T))) > _CHAIN_TOL
+            ):
+                raise InvalidCalibrationFile(
+                    f"{where}: T_cn_cnm1 and the calwatch block's T_parent_camera disagree; "
+                    "remove the calwatch block to use Kalibr's chain"
+                )
         elif chain is not None:
             parent, T = ids[-1], chain
         rms = meta.get("rms_px")

@@ -52,17 +52,21 @@ def chessboard_spec(inner: tuple[int, int], square_m: float) -> CharucoSpec:
 
 
 def chessboard_detection(
-    path: Path, inner: tuple[int, int], win: int, eps: float = 0.1
+    path: Path,
+    inner: tuple[int, int],
+    win: int,
+    eps: float = 0.1,
+    flags: int = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE,
 ) -> CharucoDetection:
     """The chessboard's inner corners (N, 2) px in ``path``, as a ChArUco detection (ids 0..N-1).
 
-    ``win``: half-size of cornerSubPix's window in px. Raises ValueError when the board is
-    not found.
+    ``win``: half-size of cornerSubPix's window in px; ``flags``: findChessboardCorners'
+    (its default by default). Raises ValueError when the board is not found.
     """
     gray = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if gray is None:
         raise ValueError(f"{path}: not an image")
-    ok, c = cv2.findChessboardCorners(gray, inner)
+    ok, c = cv2.findChessboardCorners(gray, inner, flags=flags)
     if not ok:
         raise ValueError(f"{path}: no {inner[0]}x{inner[1]} chessboard found")
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, eps)
@@ -160,7 +164,8 @@ def bouguet_stereo_figures() -> dict[str, Any]:
     spec = chessboard_spec((inner[0], inner[1]), exp["square_length_m"])
     left = [chessboard_detection(d / f"left{n}.jpg", (9, 6), 5) for n in exp["pairs"]]
     right = [chessboard_detection(d / f"right{n}.jpg", (9, 6), 5) for n in exp["pairs"]]
-    cfg = IntrinsicsConfig(outlier_floor_px=10.0)
+    # the stereo solve takes the cameras only: their uncertainty analyses are skipped for time
+    cfg = IntrinsicsConfig(outlier_floor_px=10.0, leave_out=False, cross_validate=False)
     t0 = time.perf_counter()
     cl = calibrate_intrinsics(_frames(left, exp["pairs"]), spec, "pinhole", config=cfg).camera
     cr = calibrate_intrinsics(_frames(right, exp["pairs"]), spec, "pinhole", config=cfg).camera
@@ -196,6 +201,69 @@ def bouguet_stereo_figures() -> dict[str, Any]:
         "published_om_rad": exp["om_rad"],
         "published_om_pm_rad": exp["om_pm_rad"],
         "published_baseline_mm": float(np.linalg.norm(exp["T_mm"])),
+        "seconds": elapsed,
+    }
+
+
+# --- ROS fisheye reference (image_pipeline pull request 439) --------------------------------
+
+
+def ros_fisheye_figures() -> dict[str, Any]:
+    """Fisheye intrinsics on the 24 ROS reference photos: Calwatch (its defaults, and with corner
+    rejection and board warp off), cv2.fisheye.calibrate as upstream ran it, the published K, D.
+    """
+    d = DATA / "ros_fisheye_mono"
+    exp = json.loads((d / "expected.json").read_text())
+    inner = (exp["pattern_size_inner_corners"][0], exp["pattern_size_inner_corners"][1])
+    spec = chessboard_spec(inner, 1.0)  # unit squares, as upstream: intrinsics do not depend on it
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_FAST_CHECK + cv2.CALIB_CB_NORMALIZE_IMAGE
+    dets = [chessboard_detection(d / n, inner, 3, 0.1, flags) for n in exp["images"]]
+    frames = _frames(dets, exp["images"])
+    t0 = time.perf_counter()
+    r = calibrate_intrinsics(
+        frames, spec, "fisheye", config=IntrinsicsConfig(outlier_floor_px=10.0)
+    )
+    elapsed = time.perf_counter() - t0
+    plain = calibrate_intrinsics(
+        frames,
+        spec,
+        "fisheye",
+        config=IntrinsicsConfig(
+            outlier_floor_px=10.0,
+            corner_outlier_k=0.0,
+            fit_board_warp=False,
+            leave_out=False,  # neither changes the estimate; they only cost time
+            cross_validate=False,
+        ),
+    )
+    obj = [spec.corners_board()[det.ids].reshape(1, -1, 3) for det in dets]
+    img = [det.corners_px.reshape(1, -1, 2) for det in dets]
+    rms_cv, K, D, _, _ = cv2.fisheye.calibrate(
+        obj,
+        img,
+        dets[0].image_size,
+        np.zeros((3, 3)),
+        np.zeros((4, 1)),
+        flags=cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC
+        + cv2.fisheye.CALIB_CHECK_COND
+        + cv2.fisheye.CALIB_FIX_SKEW,
+        criteria=(cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 30, 1e-6),
+    )
+    return {
+        "n_views": len(r.names),
+        "calwatch": _fxfycxcy(r.camera.K),
+        "calwatch_dist": r.camera.dist.tolist(),
+        "calwatch_rms_px": r.rms_px,
+        "calwatch_sigma_fx_px": r.std_devs["fx"],
+        "calwatch_outlier_corners": r.n_outlier_corners,
+        "n_corners": int(sum(len(det.ids) for det in dets)),
+        "calwatch_plain": _fxfycxcy(plain.camera.K),
+        "calwatch_plain_rms_px": plain.rms_px,
+        "opencv": _fxfycxcy(np.asarray(K)),
+        "opencv_dist": np.asarray(D).ravel().tolist(),
+        "opencv_rms_px": float(rms_cv),
+        "published": [exp["fx"], exp["fy"], exp["cx"], exp["cy"]],
+        "published_dist": exp["dist_k1_k2_k3_k4"],
         "seconds": elapsed,
     }
 
@@ -263,6 +331,15 @@ def main() -> None:
         "| same | om of T_right_left (rad) | "
         f"({_fmt(s['calwatch_om_rad'], 5)}) | ({_fmt(s['opencv_om_rad'], 5)}) | "
         f"({_fmt(s['published_om_rad'], 5)}) +- ({_fmt(s['published_om_pm_rad'], 5)}) |"
+    )
+    f = ros_fisheye_figures()
+    rows.append(
+        f"| `ros_fisheye_mono` ({f['n_views']} views, chessboard 6x8, fisheye) | fx, fy, cx, cy (px);"
+        f" rms (px) | {_fmt(f['calwatch'])}; {f['calwatch_rms_px']:.3f} (defaults: "
+        f"{f['calwatch_outlier_corners']} of {f['n_corners']} corners left out, 1-sigma fx "
+        f"{f['calwatch_sigma_fx_px']:.2f}); without corner rejection and warp: "
+        f"{_fmt(f['calwatch_plain'])}; {f['calwatch_plain_rms_px']:.3f} | "
+        f"{_fmt(f['opencv'])}; {f['opencv_rms_px']:.3f} | {_fmt(f['published'])}; not recorded |"
     )
     if (SHARED / "opencv_chessboard_stereo").is_dir():
         o = opencv_left_intrinsics_figures()

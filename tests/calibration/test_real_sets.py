@@ -6,12 +6,17 @@ from typing import Any
 
 import numpy as np
 import pytest
-from real_sets import bouguet_stereo_figures, visp_eye_in_hand_figures
+from real_sets import bouguet_stereo_figures, ros_fisheye_figures, visp_eye_in_hand_figures
 
 
 @pytest.fixture(scope="module")
 def visp() -> dict[str, Any]:
     return visp_eye_in_hand_figures()
+
+
+@pytest.fixture(scope="module")
+def fisheye() -> dict[str, Any]:
+    return ros_fisheye_figures()
 
 
 @pytest.fixture(scope="module")
@@ -65,3 +70,24 @@ def test_bouguet_stereo_matches_the_published_pair(bouguet: dict[str, Any]) -> N
     assert bouguet["calwatch_square_passed"]
     assert abs(bouguet["calwatch_square_ratio"] - 1) < 0.005
     assert bouguet["calwatch_rms_px"] < 0.3
+
+
+def test_ros_fisheye_reproduces_the_published_intrinsics(fisheye: dict[str, Any]) -> None:
+    assert fisheye["n_views"] == 24
+    pub = np.array(fisheye["published"])
+    # Calwatch's fisheye solve with upstream's options (every corner, flat board) and plain
+    # cv2.fisheye both redo upstream's computation on our corners: what is left is the OpenCV
+    # version (2018's 3.x against 5.x) in findChessboardCorners/cornerSubPix, measured at
+    # <= 0.08 % in focal length and <= 0.31 px in the principal point. Bounds: 0.2 % and 0.5 px.
+    for who in ("calwatch_plain", "opencv"):
+        v = np.array(fisheye[who])
+        assert np.all(np.abs(v[:2] / pub[:2] - 1) < 0.002), (who, v)
+        assert np.all(np.abs(v[2:] - pub[2:]) < 0.5), (who, v)
+    # Calwatch's defaults leave out the corners beyond 4 robust sigmas (here 16 %, mostly the
+    # blurred rim) and fit the board's warp: fx moves about 1 % below the published value,
+    # which is 3 of its own 1-sigma. Bound: 1.5 % and 3 px, and the rms it reports is over
+    # the corners it kept (below the all-corner 0.70 px).
+    v = np.array(fisheye["calwatch"])
+    assert np.all(np.abs(v[:2] / pub[:2] - 1) < 0.015), v
+    assert np.all(np.abs(v[2:] - pub[2:]) < 3.0), v
+    assert fisheye["calwatch_rms_px"] < fisheye["opencv_rms_px"]

@@ -58,7 +58,7 @@ def measure(runs: int) -> dict[str, dict[str, float]]:
         cpu, wall = zip(*(_child_cpu_s(cmd) for _ in range(runs)), strict=True)
         out[name] = {
             "median": statistics.median(cpu),
-            "p90": sorted(cpu)[min(len(cpu) - 1, int(round(0.9 * (len(cpu) - 1))))],
+            "p90": sorted(cpu)[min(len(cpu) - 1, round(0.9 * (len(cpu) - 1)))],
             "max": max(cpu),
             "wall_median": statistics.median(wall),
         }

@@ -68,7 +68,7 @@ rigs:
     # shortest side, 1 below; refine_edges on when decimating, off at 1. min_tag_px is the
     # smallest tag a search must find where no tag's expected size is known (no reference or
     # nominal pose, a wrist frame without a robot state near it); under 24 it makes those
-    # whole-frame searches about 4x slower. A camera's own `detection:` overrides the keys it
+    # whole-frame searches about 4.5x slower. A camera's own `detection:` overrides the keys it
     # gives, e.g. `- id: side ... detection: {min_tag_px: 16}`.
     detection: {decimate: auto, refine_edges: auto, min_tag_px: 24}
 

@@ -71,7 +71,7 @@ class DetectionConfig(_Model):
     decimating, off at 1, where it loses small tags on real photos) or true/false.
     ``min_tag_px``: the shortest side (px) a search must find where no tag's expected size is
     known (a wrist camera's frame without a robot state near it, a tag with no reference or
-    nominal pose); under 24 px it makes those whole-frame searches about 4x slower.
+    nominal pose); under 24 px it makes those whole-frame searches about 4.5x slower.
     """
 
     decimate: float | Literal["auto"] = "auto"

@@ -509,3 +509,25 @@ def test_stereo_from_two_videos(stereo_rig: dict[str, Any]) -> None:
     assert np.linalg.norm(T[:3, 3] - stereo_rig["T_lr"][:3, 3]) < 0.5e-3
     res, _ = _stereo(stereo_rig, str(d / "l.avi"))
     assert "two streams" in _one_line_error(res)
+
+
+def test_every_stereo_warning_is_printed(stereo_rig: dict[str, Any]) -> None:
+    # three pairs: too few for a leave-out spread, which the result says (when it carries
+    # warnings at all) and the terminal must show under the verdict
+    d, v, rights = stereo_rig["dir"], stereo_rig["views"], stereo_rig["rights"]
+    rows = []
+    for i in range(3):
+        cv2.imwrite(str(d / f"wl{i}.png"), v.images[i])
+        cv2.imwrite(str(d / f"wr{i}.png"), rights[i])
+        rows.append({"left": f"wl{i}.png", "right": f"wr{i}.png"})
+    (d / "three.yaml").write_text(yaml.safe_dump(rows))
+    res, out = _stereo(stereo_rig, "--pairs", str(d / "three.yaml"))
+    assert res.exit_code in (0, 1), res.stderr
+    doc = yaml.safe_load(out.read_text())
+    warnings = collect_warnings(doc)
+    if "warnings" in doc:
+        assert warnings, "three pairs should give at least one warning"
+    lines = res.stdout.splitlines()
+    for w in warnings:
+        assert f"  warning: {w}" in lines
+        assert lines.index(f"  warning: {w}") > 0 and lines[0].startswith("T_left_right")

@@ -31,6 +31,7 @@ from service.calibration.handeye import calibrate_handeye
 from service.calibration.intrinsics import IntrinsicsConfig, calibrate_intrinsics
 from service.calibration.stereo import stereo_calibrate
 from service.geometry import R_to_rvec, T_from_rvec_tvec, invert, rotation_angle_rad
+from service.vision.apriltag import detect_tags
 from service.vision.camera import CameraModel
 from service.vision.charuco import CharucoDetection, CharucoFrames, board_pose
 from service.vision.targets import CharucoSpec
@@ -132,6 +133,91 @@ def visp_eye_in_hand_figures() -> dict[str, Any]:
             [T[:3, :3] for T in C],
             [T[:3, 3] for T in C],
             method=flag,
+        )
+        X = np.eye(4)
+        X[:3, :3], X[:3, 3] = R, np.asarray(t).ravel()
+        cv[name] = pose_error(X, published)
+    return {
+        "n_views": len(dets),
+        "calwatch_method": r.method,
+        "calwatch_rms_px": r.rms_px,
+        "calwatch_err_mm_deg": pose_error(r.X, published),
+        "calwatch_sigma_mm": r.sigma_translation_mm,
+        "calwatch_sigma_deg": r.sigma_rotation_deg,
+        "calwatch_initial_err_mm_deg": {s.method: pose_error(s.X, published) for s in r.initial},
+        "opencv_err_mm_deg": cv,
+        "visp_residual_mm_deg": (
+            exp["visp_mean_residual_translation_m"] * 1e3,
+            exp["visp_mean_residual_rotation_deg"],
+        ),
+        "seconds": elapsed,
+    }
+
+
+# --- ViSP Franka eye-to-hand (one AprilTag on the hand) -----------------------------------
+
+#: A tag's corners as the four inner corners of a 3 x 3 ChArUco board of the tag's size:
+#: ids 0, 1, 3, 2 are the tag's top-left, top-right, bottom-right, bottom-left (OpenCV order).
+#: The board frame differs from the tag frame by a fixed transform, which only changes Z.
+TAG_AS_BOARD_IDS = np.array([0, 1, 3, 2])
+
+
+def visp_eye_to_hand_figures() -> dict[str, Any]:
+    """Eye-to-hand on ViSP's 8 Franka poses (tag 36h11 on the hand): Calwatch's detector and
+    hand-eye, cv2.solvePnP + cv2.calibrateHandEye on the same corners, ViSP's published rMc."""
+    d = DATA / "visp_franka_eye_to_hand"
+    exp = json.loads((d / "expected.json").read_text())
+    size = exp["tag"]["size_m"]
+    spec = CharucoSpec(
+        squares_x=3,
+        squares_y=3,
+        square_length_m=size,
+        marker_length_m=size / 2,
+        dictionary="DICT_4X4_50",
+    )
+    c = exp["camera"]
+    cam = CameraModel(
+        model="pinhole",
+        width=c["width"],
+        height=c["height"],
+        K=np.array([[c["fx"], 0, c["cx"]], [0, c["fy"], c["cy"]], [0, 0, 1]]),
+        dist=np.zeros(5),
+    )
+    Ts, dets, tag_px = [], [], []
+    for i in range(1, 9):
+        tags = detect_tags(cv2.imread(str(d / f"franka_image-{i}.png")), cam, size_m=size)
+        tag = next(t for t in tags if t.tag_id == exp["tag"]["id"])
+        tag_px.append(tag.corners_px.copy())
+        dets.append(
+            CharucoDetection(
+                ids=TAG_AS_BOARD_IDS,
+                corners_px=tag.corners_px.copy(),
+                n_markers=1,
+                image_size=(cam.width, cam.height),
+            )
+        )
+        v = np.array(yaml.safe_load((d / f"franka_pose_rPe_{i}.yaml").read_text())["data"])
+        v = v.ravel()
+        Ts.append(T_from_rvec_tvec(v[3:], v[:3]))
+    published = np.array(exp["T_base_camera"])
+    t0 = time.perf_counter()
+    r = calibrate_handeye(Ts, dets, cam, spec, setup="eye-to-hand")
+    elapsed = time.perf_counter() - t0
+    # plain OpenCV: IPPE_SQUARE on the tag corners, calibrateHandEye with base->gripper given
+    # as "gripper2base" (OpenCV's eye-to-hand recipe); it returns T_base_camera.
+    obj = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], dtype=np.float64) * size / 2
+    R_t, t_t = [], []
+    for px in tag_px:  # the detection keeps its corners sorted by id: use the tag's order
+        ok, rv, tv = cv2.solvePnP(obj, px, cam.K, cam.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if not ok:
+            raise ValueError("solvePnP failed on a tag")
+        R_t.append(cv2.Rodrigues(rv)[0])
+        t_t.append(tv)
+    G = [invert(T) for T in Ts]
+    cv: dict[str, tuple[float, float]] = {}
+    for name, flag in (("tsai", cv2.CALIB_HAND_EYE_TSAI), ("park", cv2.CALIB_HAND_EYE_PARK)):
+        R, t = cv2.calibrateHandEye(
+            [g[:3, :3] for g in G], [g[:3, 3] for g in G], R_t, t_t, method=flag
         )
         X = np.eye(4)
         X[:3, :3], X[:3, 3] = R, np.asarray(t).ravel()
@@ -316,6 +402,18 @@ def main() -> None:
         f", Park {h['opencv_err_mm_deg']['park'][0]:.2f} / "
         f"{h['opencv_err_mm_deg']['park'][1]:.2f} | 0 / 0 (ViSP's own residual "
         f"{h['visp_residual_mm_deg'][0]:.2f} / {h['visp_residual_mm_deg'][1]:.2f}) |"
+    )
+    e = visp_eye_to_hand_figures()
+    ew, es = e["calwatch_err_mm_deg"], (e["calwatch_sigma_mm"], e["calwatch_sigma_deg"])
+    rows.append(
+        "| `visp_franka_eye_to_hand` (ViSP, 8 views, one 48 mm tag36h11, factory pinhole) | "
+        "T_base_camera vs ViSP's published rMc (mm / deg) | "
+        f"{ew[0]:.2f} / {ew[1]:.2f} (refined, rms {e['calwatch_rms_px']:.2f} px; "
+        f"claimed 1-sigma {es[0]:.2f} / {es[1]:.2f}) | "
+        f"Tsai {e['opencv_err_mm_deg']['tsai'][0]:.2f} / {e['opencv_err_mm_deg']['tsai'][1]:.2f}"
+        f", Park {e['opencv_err_mm_deg']['park'][0]:.2f} / "
+        f"{e['opencv_err_mm_deg']['park'][1]:.2f} | 0 / 0 (ViSP's own residual "
+        f"{e['visp_residual_mm_deg'][0]:.2f} / {e['visp_residual_mm_deg'][1]:.2f}) |"
     )
     s = bouguet_stereo_figures()
     rows.append(

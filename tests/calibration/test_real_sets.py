@@ -6,12 +6,22 @@ from typing import Any
 
 import numpy as np
 import pytest
-from real_sets import bouguet_stereo_figures, ros_fisheye_figures, visp_eye_in_hand_figures
+from real_sets import (
+    bouguet_stereo_figures,
+    ros_fisheye_figures,
+    visp_eye_in_hand_figures,
+    visp_eye_to_hand_figures,
+)
 
 
 @pytest.fixture(scope="module")
 def visp() -> dict[str, Any]:
     return visp_eye_in_hand_figures()
+
+
+@pytest.fixture(scope="module")
+def visp_eth() -> dict[str, Any]:
+    return visp_eye_to_hand_figures()
 
 
 @pytest.fixture(scope="module")
@@ -50,6 +60,24 @@ def test_visp_refined_eye_in_hand_is_honest_about_its_distance_from_the_publishe
     assert dr < 2 * visp["calwatch_sigma_deg"], (dr, visp["calwatch_sigma_deg"])
     assert dt < 2 * visp["visp_residual_mm_deg"][0]
     assert visp["calwatch_rms_px"] < 6.0  # closed forms give 5.8-6.2 px; refining may not worsen
+
+
+def test_visp_eye_to_hand_from_one_tag_is_near_the_published(visp_eth: dict[str, Any]) -> None:
+    assert visp_eth["n_views"] == 8
+    # One 48 mm tag at 0.5-1 m is 60-90 px wide: each pose's PnP is good to millimetres, and
+    # ViSP reports its own estimate's residual as 2.35 mm / 0.51 deg. The closed forms of
+    # Calwatch and OpenCV differ in the PnP they start from (Calwatch's board pose on the four
+    # corners, OpenCV's IPPE_SQUARE), measured at 0.4-2.5 mm and 6.4-8.0 mm from ViSP's.
+    # Bounds: the published pose within 2 of Calwatch's reported 1-sigma and within twice
+    # ViSP's residual plus that 1-sigma; rotation within 2 deg (4 x ViSP's residual).
+    dt, dr = visp_eth["calwatch_err_mm_deg"]
+    assert dt < 2 * visp_eth["calwatch_sigma_mm"], (dt, visp_eth["calwatch_sigma_mm"])
+    assert dr < 2 * visp_eth["calwatch_sigma_deg"], (dr, visp_eth["calwatch_sigma_deg"])
+    assert dt < 2 * visp_eth["visp_residual_mm_deg"][0] + visp_eth["calwatch_sigma_mm"]
+    assert dr < 4 * visp_eth["visp_residual_mm_deg"][1]
+    for m in ("tsai", "park"):
+        cdt, cdr = visp_eth["opencv_err_mm_deg"][m]
+        assert cdt < 15.0 and cdr < 2.0, (m, cdt, cdr)
 
 
 def test_bouguet_stereo_matches_the_published_pair(bouguet: dict[str, Any]) -> None:

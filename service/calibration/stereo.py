@@ -1,13 +1,18 @@
-"""Stereo extrinsics with fixed intrinsics, and the triangulated square-length check.
+"""Stereo extrinsics with fixed intrinsics, their honest uncertainty, and the square-length check.
 
-``T_left_right`` maps right-camera points into the left camera (OpenCV's stereoCalibrate R, T
-map left points into the right camera, so T_right_left = [R | T]).
+``T_left_right`` maps right-camera points into the left camera. It is solved by least squares
+over every pair with each camera's own lens model (``stereo_solve``), so any model pair works:
+pinhole, rational (all eight coefficients) and fisheye, mixed or not.
 
-The square-length check triangulates the board's corners from both cameras and compares the
-distance between neighbouring corners with the board's square length. Run on a stereo result
-solved from the same board, it checks self-consistency only (a wrong square length scales the
-baseline with it); run on an imported or older ``T_left_right`` it catches the millimetre/metre
-and print-scale mistakes: a square triangulated 1000x or a few percent off the spec.
+Uncertainty: the formal 1-sigma (the corner noise the residuals imply, propagated through the
+Jacobian) only knows about independent corner noise. The spread of leave-out re-solves over the
+pairs (a delete-a-group jackknife) also sees what the model leaves out: intrinsics error, a
+poorly synchronised or bad pair, a bent board. The reported 1-sigma is the larger of the two
+per axis, and a warning says when the spread dominates.
+
+The square-length check (``stereo_check``) triangulates the board through the result: the
+cameras' rays must meet to within the corner noise, and the board must come out its size to
+within the check's own uncertainty (which includes the baseline's 1-sigma).
 """
 
 from __future__ import annotations
@@ -16,126 +21,193 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from service.calibration.bundle import sigma_mm_deg
+from service.calibration.stereo_check import (
+    MIN_COMMON_CORNERS,
+    SquareCheck,
+    square_length_check,
+)
+from service.calibration.stereo_solve import (
+    PairObservation,
+    StereoFit,
+    fit_stereo,
+    jackknife,
+    pose_delta,
+)
 from service.errors import BadInput
-from service.geometry import invert, make_T
+from service.geometry import invert, rotation_angle_rad
 from service.vision.camera import CameraModel
-from service.vision.charuco import CharucoDetection
+from service.vision.charuco import CharucoDetection, board_pose
 from service.vision.targets import CharucoSpec
 
 Array = NDArray[np.float64]
 
 MIN_PAIRS = 3
-MIN_COMMON_CORNERS = 6
-
-
-@dataclass(frozen=True, slots=True, kw_only=True)
-class SquareCheck:
-    """Triangulated square length (median over neighbouring corners) against the board's."""
-
-    measured_m: float
-    expected_m: float
-    ratio: float
-    tolerance: float
-    passed: bool
-    n_edges: int
-
-    @property
-    def diagnosis(self) -> str:
-        if self.passed:
-            return "square length agrees with the board"
-        r = self.ratio
-        if 500 < r < 2000 or 0.0005 < r < 0.002:
-            return "off by ~1000x: a square length in millimetres where metres are expected"
-        return f"off by {100 * (r - 1):+.2f} %: measure the printed square (print scale)"
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "measured_m": self.measured_m,
-            "expected_m": self.expected_m,
-            "ratio": self.ratio,
-            "tolerance": self.tolerance,
-            "passed": self.passed,
-            "n_edges": self.n_edges,
-            "diagnosis": self.diagnosis,
-        }
+#: pairs the jackknife needs (each leave-out re-solve keeps at least MIN_PAIRS)
+MIN_JACKKNIFE_PAIRS = 4
+#: a spread over pairs this many times the formal 1-sigma is worth a warning
+SPREAD_WARNING_RATIO = 2.0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class StereoResult:
+    """``T_left_right`` with its 1-sigma per axis: translation (3,) mm in the left camera's
+    frame, rotation (3,) deg about the right camera's axes (a right perturbation).
+
+    sigma_*: the reported values, per axis the larger of formal_* (corner noise through the
+    Jacobian) and leave_out_* (the jackknife over pairs; NaN with too few pairs).
+    used_pairs: indices of the input pairs that entered the solve; pair_rms_px: their rms.
+    """
+
     T_left_right: Array = field(repr=False)
     rms_px: float
     n_pairs: int
     square: SquareCheck
+    sigma_t_mm: Array = field(repr=False)
+    sigma_r_deg: Array = field(repr=False)
+    sigma_baseline_mm: float
+    formal_sigma_t_mm: Array = field(repr=False)
+    formal_sigma_r_deg: Array = field(repr=False)
+    leave_out_sigma_t_mm: Array = field(repr=False)
+    leave_out_sigma_r_deg: Array = field(repr=False)
+    leave_out_groups: int
+    sigma_px: float
+    rms_left_px: float
+    rms_right_px: float
+    used_pairs: tuple[int, ...]
+    pair_rms_px: tuple[float, ...]
+    warnings: tuple[str, ...] = ()
 
     @property
     def baseline_m(self) -> float:
         return float(np.linalg.norm(self.T_left_right[:3, 3]))
 
+    @property
+    def sigma_translation_mm(self) -> float:
+        """RMS length of the translation error the reported 1-sigma implies."""
+        return float(np.linalg.norm(self.sigma_t_mm))
+
+    @property
+    def sigma_rotation_deg(self) -> float:
+        """RMS angle of the rotation error the reported 1-sigma implies."""
+        return float(np.linalg.norm(self.sigma_r_deg))
+
     def to_json(self) -> dict[str, Any]:
+        def nan_none(a: Array) -> list[float | None]:
+            return [None if not np.isfinite(v) else float(v) for v in a]
+
         return {
             "T_left_right": {"matrix": self.T_left_right.tolist()},
             "baseline_m": self.baseline_m,
             "rms_px": self.rms_px,
+            "rms_left_px": self.rms_left_px,
+            "rms_right_px": self.rms_right_px,
+            "sigma_px": self.sigma_px,
             "n_pairs": self.n_pairs,
+            "used_pairs": list(self.used_pairs),
+            "pair_rms_px": list(self.pair_rms_px),
+            "sigma": {
+                "translation_mm": self.sigma_t_mm.tolist(),
+                "rotation_deg": self.sigma_r_deg.tolist(),
+                "baseline_mm": self.sigma_baseline_mm,
+                "translation_norm_mm": self.sigma_translation_mm,
+                "rotation_norm_deg": self.sigma_rotation_deg,
+                "frames": "translation in the left camera, rotation about the right camera",
+                "formal": {
+                    "translation_mm": self.formal_sigma_t_mm.tolist(),
+                    "rotation_deg": self.formal_sigma_r_deg.tolist(),
+                },
+                "leave_out": {
+                    "translation_mm": nan_none(self.leave_out_sigma_t_mm),
+                    "rotation_deg": nan_none(self.leave_out_sigma_r_deg),
+                    "groups": self.leave_out_groups,
+                },
+            },
             "square_length_check": self.square.to_json(),
+            "warnings": list(self.warnings),
         }
 
 
-def _common(a: CharucoDetection, b: CharucoDetection) -> tuple[NDArray[np.int32], Array, Array]:
-    ids, ia, ib = np.intersect1d(a.ids, b.ids, return_indices=True)
-    return ids.astype(np.int32), a.corners_px[ia], b.corners_px[ib]
-
-
-def _pairs(
-    pairs: Sequence[tuple[CharucoDetection, CharucoDetection]],
-) -> list[tuple[NDArray[np.int32], Array, Array]]:
-    out = [_common(a, b) for a, b in pairs]
-    return [c for c in out if c[0].size >= MIN_COMMON_CORNERS]
-
-
-def square_length_check(
+def _observations(
     left: CameraModel,
     right: CameraModel,
-    T_left_right: Array,
     pairs: Sequence[tuple[CharucoDetection, CharucoDetection]],
     spec: CharucoSpec,
-    *,
-    tolerance: float = 0.01,
-) -> SquareCheck:
-    """Triangulate the common corners of every pair; compare neighbour distances with the spec."""
-    T_rl = invert(np.asarray(T_left_right, dtype=np.float64))
-    P1 = np.hstack([np.eye(3), np.zeros((3, 1))])
-    P2 = T_rl[:3, :]
-    nx = spec.squares_x - 1
-    lengths: list[float] = []
-    for ids, pa, pb in _pairs(pairs):
-        na = left.normalize(pa)
-        nb = right.normalize(pb)
-        X = cv2.triangulatePoints(P1, P2, na.T.astype(np.float64), nb.T.astype(np.float64))
-        X = (X[:3] / X[3]).T  # (N, 3) in the left camera
-        pos = {int(i): k for k, i in enumerate(ids)}
-        for i, k in pos.items():
-            # right neighbour (same row) and lower neighbour
-            if (i % nx) != nx - 1 and (i + 1) in pos:
-                lengths.append(float(np.linalg.norm(X[pos[i + 1]] - X[k])))
-            if (i + nx) in pos:
-                lengths.append(float(np.linalg.norm(X[pos[i + nx]] - X[k])))
-    if not lengths:
-        raise BadInput("no pair shares enough corners to triangulate the board")
-    measured = float(np.median(lengths))
-    ratio = measured / spec.square_length_m
-    return SquareCheck(
-        measured_m=measured,
-        expected_m=spec.square_length_m,
-        ratio=ratio,
-        tolerance=tolerance,
-        passed=abs(ratio - 1.0) <= tolerance,
-        n_edges=len(lengths),
-    )
+) -> tuple[list[int], list[PairObservation], list[tuple[Array, Array]]]:
+    """The usable pairs: indices, observations and each camera's PnP board pose."""
+    obj = spec.corners_board()
+    used: list[int] = []
+    obs: list[PairObservation] = []
+    poses: list[tuple[Array, Array]] = []
+    for i, (a, b) in enumerate(pairs):
+        if a.n_corners < MIN_COMMON_CORNERS or b.n_corners < MIN_COMMON_CORNERS:
+            continue
+        try:
+            Tl = board_pose(a, spec, left).T_camera_board
+            Tr = board_pose(b, spec, right).T_camera_board
+        except ValueError:
+            continue  # collinear corners: no pose from this pair
+        used.append(i)
+        obs.append(
+            PairObservation(
+                obj_left=obj[a.ids],
+                px_left=a.corners_px,
+                obj_right=obj[b.ids],
+                px_right=b.corners_px,
+            )
+        )
+        poses.append((Tl, Tr))
+    return used, obs, poses
+
+
+def _initial(
+    left: CameraModel,
+    right: CameraModel,
+    obs: Sequence[PairObservation],
+    poses: Sequence[tuple[Array, Array]],
+) -> tuple[Array, list[Array]]:
+    """T_left_right: the medoid of the per-pair T_left_board @ inv(T_right_board) (robust to a
+    flipped PnP); each board: the left or the right camera's pose, whichever reprojects better
+    in both cameras."""
+    cands = [Tl @ invert(Tr) for Tl, Tr in poses]
+    n = len(cands)
+    cost = np.zeros(n)
+    for i in range(n):
+        d = [
+            rotation_angle_rad(cands[i][:3, :3], cands[j][:3, :3])
+            + np.linalg.norm(cands[i][:3, 3] - cands[j][:3, 3]) / 0.01
+            for j in range(n)
+        ]
+        cost[i] = float(np.median(d))
+    T_lr = cands[int(np.argmin(cost))]
+    T_rl = invert(T_lr)
+    boards: list[Array] = []
+    for o, (Tl, Tr) in zip(obs, poses, strict=True):
+        best, best_e = Tl, np.inf
+        for B in (Tl, T_lr @ Tr):
+            el = left.project(o.obj_left @ B[:3, :3].T + B[:3, 3]) - o.px_left
+            Br = T_rl @ B
+            er = right.project(o.obj_right @ Br[:3, :3].T + Br[:3, 3]) - o.px_right
+            e = float(np.nanmedian(np.abs(np.vstack([el, er]))))
+            if np.isfinite(e) and e < best_e:
+                best, best_e = B, e
+        boards.append(best)
+    return T_lr, boards
+
+
+def _baseline_sigma_mm(fit: StereoFit, deltas: Array | None) -> tuple[float, float]:
+    """(formal, leave-out) 1-sigma of |t| in mm (leave-out NaN without deltas)."""
+    t = fit.T_left_right[:3, 3]
+    u = t / max(float(np.linalg.norm(t)), 1e-12)
+    formal = float(np.sqrt(max(float(u @ fit.cov_formal[:3, :3] @ u), 0.0))) * 1000.0
+    if deltas is None:
+        return formal, float("nan")
+    g = deltas.shape[0]
+    b = np.linalg.norm(t[None, :] + deltas[:, :3], axis=1)
+    return formal, float(np.sqrt((g - 1) / g * np.sum((b - b.mean()) ** 2))) * 1000.0
 
 
 def stereo_calibrate(
@@ -144,61 +216,104 @@ def stereo_calibrate(
     pairs: Sequence[tuple[CharucoDetection, CharucoDetection]],
     spec: CharucoSpec,
     *,
-    tolerance: float = 0.01,
+    n_sigma: float = 3.0,
+    max_groups: int = 20,
+    leave_out: bool = True,
 ) -> StereoResult:
-    """``T_left_right`` from synchronized pairs, intrinsics fixed (both models must match kind).
+    """``T_left_right`` from synchronized pairs, intrinsics fixed, any two lens models.
 
-    Raises BadInput with fewer than 3 pairs sharing at least 6 corners.
+    A pair counts when each camera sees at least 6 corners (not necessarily the same ones).
+    ``n_sigma``: the square-length check's tolerance in its own sigmas; ``max_groups``: the
+    jackknife's groups (leave-one-out up to that many pairs); ``leave_out`` False skips the
+    jackknife (the 1-sigma is then the formal one). Raises BadInput with fewer than 3
+    usable pairs.
     """
-    common = _pairs(pairs)
-    if len(common) < MIN_PAIRS:
+    used, obs, poses = _observations(left, right, pairs, spec)
+    if len(used) < MIN_PAIRS:
         raise BadInput(
-            f"{len(common)} pairs show at least {MIN_COMMON_CORNERS} common corners; "
-            f"stereo needs {MIN_PAIRS} or more"
+            f"{len(used)} pairs show the board with at least {MIN_COMMON_CORNERS} corners in both "
+            f"cameras; stereo needs {MIN_PAIRS} or more"
         )
-    if (left.model == "fisheye") != (right.model == "fisheye"):
-        raise BadInput("stereo needs both cameras fisheye or both not fisheye")
-    board = spec.corners_board()
-    obj = [board[ids].reshape(-1, 1, 3) for ids, _, _ in common]
-    ia = [pa.reshape(-1, 1, 2) for _, pa, _ in common]
-    ib = [pb.reshape(-1, 1, 2) for _, _, pb in common]
-    size = (left.width, left.height)
-    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
-    if left.model == "fisheye":
-        res_f: tuple[Any, ...] = cv2.fisheye.stereoCalibrate(
-            obj,
-            ia,
-            ib,
-            left.K,
-            left.dist.reshape(1, 4),
-            right.K,
-            right.dist.reshape(1, 4),
-            size,
-            flags=cv2.fisheye.CALIB_FIX_INTRINSIC,
-            criteria=crit,
-        )
-        rms, R, T = res_f[0], res_f[5], res_f[6]
+    T0, boards0 = _initial(left, right, obs, poses)
+    try:
+        fit = fit_stereo(left, right, obs, T0, boards0)
+    except ValueError as e:
+        raise BadInput(f"stereo cannot be solved from these pairs: {e}") from e
+    warnings: list[str] = []
+    f_t, f_r = sigma_mm_deg(fit.cov_formal)
+    deltas: Array | None = None
+    groups = 0
+    if not leave_out:
+        j_t, j_r = np.full(3, np.nan), np.full(3, np.nan)
+    elif len(used) >= MIN_JACKKNIFE_PAIRS:
+        cov_jk, deltas = jackknife(left, right, obs, fit, max_groups=max_groups)
+        groups = int(deltas.shape[0])
+        j_t, j_r = sigma_mm_deg(cov_jk)
     else:
-        res: tuple[Any, ...] = cv2.stereoCalibrate(
-            [o.astype(np.float32) for o in obj],
-            [p.astype(np.float32) for p in ia],
-            [p.astype(np.float32) for p in ib],
-            left.K,
-            left.dist,
-            right.K,
-            right.dist,
-            size,
-            flags=cv2.CALIB_FIX_INTRINSIC,
-            criteria=crit,
+        j_t, j_r = np.full(3, np.nan), np.full(3, np.nan)
+        warnings.append(
+            f"only {len(used)} pairs: no leave-out spread, the 1-sigma is the formal one "
+            f"(corner noise only); use {MIN_JACKKNIFE_PAIRS} or more pairs"
         )
-        rms, R, T = res[0], res[5], res[6]
-    T_right_left = make_T(
-        np.asarray(R, dtype=np.float64), np.asarray(T, dtype=np.float64).reshape(3)
+    s_t = np.fmax(f_t, j_t)
+    s_r = np.fmax(f_r, j_r)
+    fb, jb = _baseline_sigma_mm(fit, deltas)
+    s_b = float(np.fmax(fb, jb))
+    if deltas is not None:
+        k = max(
+            float(np.linalg.norm(j_t)) / max(float(np.linalg.norm(f_t)), 1e-12),
+            float(np.linalg.norm(j_r)) / max(float(np.linalg.norm(f_r)), 1e-12),
+        )
+        if k > SPREAD_WARNING_RATIO:
+            warnings.append(
+                f"the spread over pairs is {k:.1f}x what the corner noise explains (intrinsics "
+                "error, unsynchronised or bad pairs, a bent board): the 1-sigma reported is "
+                "that spread"
+            )
+    pair_rms = fit.pair_rms_px()
+    med = float(np.median(pair_rms))
+    for i, r in zip(used, pair_rms, strict=True):
+        if r > 3.0 * med and r > 0.5:
+            warnings.append(f"pair {i}: rms {r:.2f} px, over 3x the median {med:.2f} px")
+    square = square_length_check(
+        left,
+        right,
+        fit.T_left_right,
+        [pairs[i] for i in used],
+        spec,
+        sigma_baseline_m=s_b / 1000.0,
+        n_sigma=n_sigma,
     )
-    T_lr = invert(T_right_left)
+    rl = np.concatenate(fit.residuals_left)
+    rr = np.concatenate(fit.residuals_right)
     return StereoResult(
-        T_left_right=T_lr,
-        rms_px=float(rms),
-        n_pairs=len(common),
-        square=square_length_check(left, right, T_lr, pairs, spec, tolerance=tolerance),
+        T_left_right=fit.T_left_right,
+        rms_px=fit.rms_px,
+        n_pairs=len(used),
+        square=square,
+        sigma_t_mm=s_t,
+        sigma_r_deg=s_r,
+        sigma_baseline_mm=s_b,
+        formal_sigma_t_mm=f_t,
+        formal_sigma_r_deg=f_r,
+        leave_out_sigma_t_mm=j_t,
+        leave_out_sigma_r_deg=j_r,
+        leave_out_groups=groups,
+        sigma_px=fit.sigma_px,
+        rms_left_px=float(np.sqrt(np.mean(np.sum(rl**2, axis=1)))),
+        rms_right_px=float(np.sqrt(np.mean(np.sum(rr**2, axis=1)))),
+        used_pairs=tuple(used),
+        pair_rms_px=tuple(float(r) for r in pair_rms),
+        warnings=tuple(warnings),
     )
+
+
+__all__ = [
+    "MIN_COMMON_CORNERS",
+    "MIN_PAIRS",
+    "SquareCheck",
+    "StereoResult",
+    "pose_delta",
+    "square_length_check",
+    "stereo_calibrate",
+]

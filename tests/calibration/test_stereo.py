@@ -1,0 +1,220 @@
+"""Stereo for every model pair, the square-length check's own tolerance, honest 1-sigma.
+
+Rendered pairs (``stereo_sim``: a 6 cm pair at 640x360, 12 pairs, exact intrinsics) and the
+real OpenCV sample pairs (``../shared/data/real/opencv_chessboard_stereo``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from stereo_sim import RenderedPairs, render_pairs
+
+from service.calibration.stereo import stereo_calibrate
+from service.calibration.stereo_check import square_length_check
+from service.calibration.stereo_solve import pose_delta
+from service.geometry import invert, make_T
+from service.vision.charuco import CharucoDetection, CharucoFrames
+from service.vision.targets import CharucoSpec
+
+REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
+CHESS = REAL / "opencv_chessboard_stereo"
+
+MODEL_PAIRS = [
+    ("pinhole", "pinhole"),
+    ("rational", "rational"),
+    ("pinhole", "rational"),
+    ("fisheye", "fisheye"),
+    ("fisheye", "pinhole"),
+]
+
+
+@pytest.fixture(scope="module", params=MODEL_PAIRS, ids=lambda p: "+".join(p))
+def rendered(request: pytest.FixtureRequest) -> RenderedPairs:
+    lm, rm = request.param
+    return render_pairs(lm, rm, 7)
+
+
+@pytest.fixture(scope="module")
+def mixed() -> RenderedPairs:
+    """The issue's pair: pinhole left, rational right."""
+    return render_pairs("pinhole", "rational", 3)
+
+
+def _err_mm_deg(T_true: np.ndarray, T: np.ndarray) -> tuple[float, float]:
+    d = pose_delta(T_true, T)
+    return float(np.linalg.norm(d[:3])) * 1000, float(np.degrees(np.linalg.norm(d[3:])))
+
+
+def test_every_model_pair_is_solved_to_the_rendered_noise(rendered: RenderedPairs) -> None:
+    rp = rendered
+    r = stereo_calibrate(rp.left, rp.right, rp.pairs, rp.spec)
+    dt_mm, dr_deg = _err_mm_deg(rp.T_left_right, r.T_left_right)
+    assert dt_mm < 0.3 and dr_deg < 0.03, (dt_mm, dr_deg)
+    noise = rp.corner_error_rms_px()
+    assert abs(r.rms_px / noise - 1) < 0.2, (r.rms_px, noise)
+    # a pair counts when both cameras see 6 corners (the fisheye's rim views may not)
+    usable = [i for i, (a, b) in enumerate(rp.pairs) if min(a.n_corners, b.n_corners) >= 6]
+    assert r.used_pairs == tuple(usable) and len(usable) >= 9
+    assert r.leave_out_groups == r.n_pairs == len(usable)
+    assert r.square.passed, r.square.diagnosis
+    # the reported 1-sigma is at least the formal one and covers this solve's error
+    assert np.all(r.sigma_t_mm >= r.formal_sigma_t_mm)
+    assert np.all(r.sigma_r_deg >= r.formal_sigma_r_deg)
+    assert dt_mm < 4 * r.sigma_translation_mm and dr_deg < 4 * r.sigma_rotation_deg
+    doc = r.to_json()
+    assert doc["sigma"]["leave_out"]["groups"] == r.n_pairs
+    assert len(doc["sigma"]["translation_mm"]) == 3 and doc["warnings"] == []
+
+
+def _opencv_without_rational(rp: RenderedPairs) -> np.ndarray:
+    """What ``calibrate stereo`` gave before: cv2.stereoCalibrate without CALIB_RATIONAL_MODEL
+    (k4-k6 of a rational camera dropped)."""
+    obj, ia, ib = [], [], []
+    for a, b in rp.pairs:
+        ids, i1, i2 = np.intersect1d(a.ids, b.ids, return_indices=True)
+        obj.append(rp.spec.corners_board()[ids].astype(np.float32).reshape(-1, 1, 3))
+        ia.append(a.corners_px[i1].astype(np.float32).reshape(-1, 1, 2))
+        ib.append(b.corners_px[i2].astype(np.float32).reshape(-1, 1, 2))
+    res = cv2.stereoCalibrate(
+        obj,
+        ia,
+        ib,
+        rp.left.K,
+        rp.left.dist,
+        rp.right.K,
+        rp.right.dist,
+        (rp.left.width, rp.left.height),
+        flags=cv2.CALIB_FIX_INTRINSIC,
+    )
+    return invert(make_T(res[5], np.asarray(res[6]).reshape(3)))
+
+
+def test_the_old_rational_error_cannot_pass_the_square_check(mixed: RenderedPairs) -> None:
+    rp = mixed
+    T_old = _opencv_without_rational(rp)
+    assert _err_mm_deg(rp.T_left_right, T_old)[0] > 22.0
+    chk = square_length_check(rp.left, rp.right, T_old, rp.pairs, rp.spec)
+    assert not chk.passed and "does not fit" in chk.diagnosis
+    assert chk.ray_rms_px > 10 * chk.corner_noise_px
+    # the solve itself gets it right
+    r = stereo_calibrate(rp.left, rp.right, rp.pairs, rp.spec)
+    assert _err_mm_deg(rp.T_left_right, r.T_left_right)[0] < 0.3 and r.square.passed
+
+
+def test_a_wrong_baseline_or_square_length_fails_the_check(mixed: RenderedPairs) -> None:
+    rp = mixed
+    truth = square_length_check(rp.left, rp.right, rp.T_left_right, rp.pairs, rp.spec)
+    assert truth.passed and truth.rays_meet
+    # the tolerance is the check's own 3 sigma: well under the old fixed 1 %
+    assert 0 < truth.tolerance < 0.003 and truth.tolerance == pytest.approx(3 * truth.sigma_ratio)
+    # a baseline 0.5 % long (0.3 mm): the rays still meet, the board comes out too big
+    long = rp.T_left_right.copy()
+    long[:3, 3] *= 1.005
+    chk = square_length_check(rp.left, rp.right, long, rp.pairs, rp.spec)
+    assert chk.rays_meet and not chk.passed and "baseline is wrong" in chk.diagnosis
+    assert chk.ratio == pytest.approx(1.005, abs=1e-3)
+    # the true baseline with a board printed 0.5 % large, or entered in millimetres
+    big = dataclasses.replace(rp.spec, square_length_m=0.0345 * 1.005, marker_length_m=0.0262)
+    chk = square_length_check(rp.left, rp.right, rp.T_left_right, rp.pairs, big)
+    assert not chk.passed and "print scale" in chk.diagnosis
+    mm = dataclasses.replace(rp.spec, square_length_m=34.5, marker_length_m=26.0)
+    chk = square_length_check(rp.left, rp.right, rp.T_left_right, rp.pairs, mm)
+    assert not chk.passed and "millimetres" in chk.diagnosis
+    # a known 1-sigma of the baseline widens the tolerance by its relative size
+    loose = square_length_check(rp.left, rp.right, long, rp.pairs, rp.spec, sigma_baseline_m=0.2e-3)
+    assert loose.tolerance > 3 * 0.2e-3 / 0.0603 and loose.passed
+
+
+@pytest.mark.slow
+def test_reported_sigma_matches_the_spread_over_seeds() -> None:
+    """RMS error over 10 rendered rigs (12 pairs each) against the RMS reported 1-sigma (x1.5
+    either way)."""
+    errs, sigs = [], []
+    for seed in range(10):
+        rp = render_pairs("pinhole", "rational", 100 + seed)
+        r = stereo_calibrate(rp.left, rp.right, rp.pairs, rp.spec)
+        errs.append(_err_mm_deg(rp.T_left_right, r.T_left_right))
+        sigs.append((r.sigma_translation_mm, r.sigma_rotation_deg))
+    e = np.sqrt(np.mean(np.square(errs), axis=0))
+    s = np.sqrt(np.mean(np.square(sigs), axis=0))
+    ratio = e / s
+    assert np.all(ratio > 1 / 1.5) and np.all(ratio < 1.5), ratio
+
+
+def _chessboard(name: str) -> CharucoDetection:
+    g = cv2.imread(str(CHESS / name), cv2.IMREAD_GRAYSCALE)
+    ok, c = cv2.findChessboardCorners(g, (9, 6))
+    assert ok, name
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.1)
+    c = cv2.cornerSubPix(g, c, (5, 5), (-1, -1), crit)
+    return CharucoDetection(
+        ids=np.arange(54), corners_px=c.reshape(-1, 2), n_markers=0, image_size=(640, 480)
+    )
+
+
+@pytest.mark.skipif(not CHESS.is_dir(), reason=f"real data set absent: {CHESS}")
+def test_real_chessboard_pairs_and_their_leave_out_spread() -> None:
+    from service.calibration.intrinsics import IntrinsicsConfig, calibrate_intrinsics
+
+    exp = json.loads((CHESS / "expected.json").read_text())
+    # square 25 mm as the sample's left_intrinsics.yml records it (the print is undocumented)
+    spec = CharucoSpec(
+        squares_x=10,
+        squares_y=7,
+        square_length_m=0.025,
+        marker_length_m=0.0125,
+        dictionary="DICT_4X4_50",
+    )
+    names = [n.removeprefix("left") for n in exp["images"]]
+    cams, dets = [], []
+    for side in ("left", "right"):
+        d = [_chessboard(side + n) for n in names]
+        frames = CharucoFrames(
+            indices=tuple(range(len(d))),
+            names=tuple(names),
+            detections=tuple(d),
+            dropped=(),
+            image_size=(640, 480),
+        )
+        cal = calibrate_intrinsics(
+            frames, spec, "pinhole", config=IntrinsicsConfig(outlier_floor_px=10.0)
+        )
+        cams.append(cal.camera)
+        dets.append(d)
+    pairs = list(zip(dets[0], dets[1], strict=True))
+    r = stereo_calibrate(cams[0], cams[1], pairs, spec)
+    # README (measured with stereoCalibrate, CALIB_FIX_INTRINSIC): rms 0.217 px, T 3.328 squares
+    assert abs(r.rms_px - 0.217) < 0.01
+    assert abs(r.baseline_m / spec.square_length_m - 3.328) < 0.01
+    assert r.square.passed, r.square.diagnosis
+    # the real pairs spread more than the corner noise explains: the spread is what is reported
+    assert r.sigma_translation_mm > 1.5 * float(np.linalg.norm(r.formal_sigma_t_mm))
+    assert any("spread over pairs" in w for w in r.warnings)
+    # against the delete-2 jackknife over all 78 subsets (the solver leaves one out)
+    n, d = len(pairs), 2
+    deltas = []
+    for out in itertools.combinations(range(n), d):
+        keep = [pairs[i] for i in range(n) if i not in out]
+        sub = stereo_calibrate(cams[0], cams[1], keep, spec, leave_out=False)
+        deltas.append(pose_delta(r.T_left_right, sub.T_left_right))
+    a = np.array(deltas) - np.mean(deltas, axis=0)
+    var = np.diag((n - d) / (d * len(deltas)) * (a.T @ a))
+    s_t = float(np.sqrt(var[:3].sum())) * 1000
+    s_r = float(np.degrees(np.sqrt(var[3:].sum())))
+    assert 0.5 < r.sigma_translation_mm / s_t < 2.0, (r.sigma_translation_mm, s_t)
+    assert 0.5 < r.sigma_rotation_deg / s_r < 2.0, (r.sigma_rotation_deg, s_r)
+
+
+def test_few_pairs_say_the_sigma_is_formal_only(mixed: RenderedPairs) -> None:
+    rp = mixed
+    r = stereo_calibrate(rp.left, rp.right, rp.pairs[:3], rp.spec)
+    assert r.leave_out_groups == 0 and np.all(r.sigma_t_mm == r.formal_sigma_t_mm)
+    assert any("formal one" in w for w in r.warnings)
+    assert r.to_json()["sigma"]["leave_out"]["translation_mm"] == [None, None, None]

@@ -432,7 +432,7 @@ def refine_chain(
     x0 = np.zeros(prob.n)
     prob.update_whitening(x0)
     J = prob.jac(x0)
-    w = _robust_weights(prob.fun(x0), loss, f_scale_sigma)
+    w = robust_weights(prob.fun(x0), loss, f_scale_sigma)
     Jw = J * w[:, None]
     cov: Array
     try:
@@ -458,7 +458,7 @@ def refine_chain(
     )
 
 
-def _robust_weights(r: Array, loss: str, f_scale: float) -> Array:
+def robust_weights(r: Array, loss: str, f_scale: float) -> Array:
     """sqrt(rho'(z)) per residual: how much the robust loss lets each residual count."""
     z = (r / f_scale) ** 2
     if loss == "soft_l1":

@@ -13,7 +13,9 @@ Each view i gives ``T_camera_board_i = inv(X) @ M_i @ Z`` with M_i = inv(T_base_
 (eye-in-hand) or T_base_ee_i (eye-to-hand). Every closed-form method of OpenCV gives an initial
 (X, Z); ``auto`` keeps the one whose chain reprojects the corners best, and the refinement of
 ``service.calibration.bundle`` minimises the corners' reprojection error over X and Z with a
-robust loss, which also yields the 1-sigma uncertainties in mm and degrees.
+robust loss. Its 1-sigma in mm and degrees (``handeye_uncertainty``) combines the corner noise
+the residuals imply, the robot's FK accuracy and a leave-k-out spread over the poses, and keeps
+the three apart in the result.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
 
 from service.calibration.bundle import (
     ChainObservation,
@@ -32,12 +35,17 @@ from service.calibration.bundle import (
     Loss,
     chain_residuals,
     refine_chain,
-    sigma_mm_deg,
+)
+from service.calibration.handeye_uncertainty import (
+    LeaveKOut,
+    PoseUncertainty,
+    chain_linearisation,
+    default_k,
+    jackknife,
 )
 from service.errors import BadInput
 from service.geometry import (
     GeometryError,
-    R_to_rvec,
     average_rotations,
     invert,
     make_T,
@@ -91,8 +99,9 @@ class InitialSolution:
 class HandEyeResult:
     """Hand-eye result. X, Z as in the module docstring; sigmas are 1-sigma per axis.
 
-    sigma_X_t_mm (3,) in the parent frame, sigma_X_r_deg (3,) about X's own axes; likewise Z.
-    per_view_rms_px (M,); residuals_px per view (N_i, 2).
+    sigma_X_t_mm (3,) in the parent frame, sigma_X_r_deg (3,) about X's own axes; likewise Z:
+    the totals of ``uncertainty_X`` / ``uncertainty_Z`` (their components: formal, FK,
+    leave-k-out; None when not refined). per_view_rms_px (M,); residuals_px per view (N_i, 2).
     """
 
     setup: Setup
@@ -108,6 +117,12 @@ class HandEyeResult:
     residuals_px: tuple[Array, ...] = field(repr=False)
     initial: tuple[InitialSolution, ...]
     refined: bool
+    uncertainty_X: PoseUncertainty | None = None
+    uncertainty_Z: PoseUncertainty | None = None
+    leave_k_out: LeaveKOut | None = None
+    sigma_px: float | None = None
+    robot_sigma_mm: float | None = None
+    robot_sigma_deg: float | None = None
 
     @property
     def x_name(self) -> str:
@@ -128,6 +143,22 @@ class HandEyeResult:
         return float(np.linalg.norm(self.sigma_X_r_deg))
 
     def to_json(self) -> dict[str, Any]:
+        components: dict[str, Any] | None = None
+        if self.uncertainty_X is not None and self.uncertainty_Z is not None:
+            components = {
+                self.x_name: self.uncertainty_X.to_json(),
+                self.z_name: self.uncertainty_Z.to_json(),
+                "sigma_px": self.sigma_px,
+                "fk_accuracy": {
+                    "translation_mm": self.robot_sigma_mm,
+                    "rotation_deg": self.robot_sigma_deg,
+                },
+                "leave_k_out": None if self.leave_k_out is None else self.leave_k_out.to_json(),
+                "combined_as": (
+                    "per axis the model's sqrt(formal^2 + fk^2), or the leave-k-out spread "
+                    "where it exceeds the model beyond its own 95 % noise (data_exceed_model)"
+                ),
+            }
         return {
             "setup": self.setup,
             "method": self.method,
@@ -145,6 +176,7 @@ class HandEyeResult:
                     "rotation_deg": self.sigma_Z_r_deg.tolist(),
                 },
             },
+            "uncertainty_components": components,
             "per_view_rms_px": self.per_view_rms_px.tolist(),
             "initial": [{"method": s.method, "rms_px": s.rms_px} for s in self.initial],
         }
@@ -175,19 +207,18 @@ def check_motion(T_base_ee: Sequence[Array]) -> None:
         except GeometryError as e:
             raise DegenerateHandEye(f"robot pose {i} is not a rigid transform: {e}") from None
     R = np.stack([np.asarray(T, dtype=np.float64)[:3, :3] for T in T_base_ee])
-    axes: list[Array] = []
-    for i in range(n):
-        for j in range(i + 1, n):
-            rv = R_to_rvec(R[i].T @ R[j])
-            ang = float(np.linalg.norm(rv))
-            if ang > MIN_MOTION_RAD:
-                axes.append(rv / ang)
+    iu, ju = np.triu_indices(n, 1)
+    # Every pair's relative rotation in one batch (the pairs grow as n^2).
+    rv = Rotation.from_matrix(np.swapaxes(R[iu], -1, -2) @ R[ju]).as_rotvec().reshape(-1, 3)
+    ang = np.linalg.norm(rv, axis=1)
+    moved = ang > MIN_MOTION_RAD
+    axes = rv[moved] / ang[moved, None]
     if len(axes) < 2:
         raise DegenerateHandEye(
             "the robot poses barely rotate (every relative rotation is under "
             f"{np.degrees(MIN_MOTION_RAD):.1f} deg); rotate the end effector between poses"
         )
-    A = np.stack(axes)
+    A = axes
     # The second singular value measures how far the axes leave one common line.
     s = np.linalg.svd(A, compute_uv=False)
     if s.size < 2 or s[1] / s[0] < np.sin(PARALLEL_AXES_RAD):
@@ -265,14 +296,27 @@ def calibrate_handeye(
     loss: Loss = "soft_l1",
     robot_sigma_mm: float | None = 0.1,
     robot_sigma_deg: float | None = 0.01,
+    leave_out: int | None = None,
+    resolve_leave_out: bool = False,
 ) -> HandEyeResult:
     """Hand-eye from robot poses and board detections (one per pose, same order).
 
     ``method``: ``auto`` (every closed-form method, the best chain reprojection wins) or one of
-    METHODS. ``robot_sigma_mm`` / ``robot_sigma_deg``: the robot's pose error per axis (1 sigma),
-    modelled in the refinement; None for both treats the poses as exact. Raises
+    METHODS. ``robot_sigma_mm`` / ``robot_sigma_deg``: the robot's FK accuracy per axis
+    (1 sigma), modelled in the refinement; None for both treats the poses as exact.
+    ``leave_out``: poses per group of the leave-k-out spread (None: one up to 20 poses, then
+    groups making 20; 0: none, the 1-sigma is then the model's alone). The spread is the
+    one-step jackknife (one Gauss-Newton step per group from the solution, no re-solve) unless
+    ``resolve_leave_out``, which re-solves every group (about one solve's time per group). Raises
     DegenerateHandEye (BadInput) for fewer than 3 poses or parallel rotations.
     """
+    if leave_out is not None and leave_out < 0:
+        raise BadInput(f"leave_out must be 0 (none) or a number of poses, got {leave_out}")
+    if (robot_sigma_mm is None) != (robot_sigma_deg is None):
+        raise BadInput("give both robot_sigma_mm and robot_sigma_deg, or neither (exact poses)")
+    for name, v in (("robot_sigma_mm", robot_sigma_mm), ("robot_sigma_deg", robot_sigma_deg)):
+        if v is not None and not (np.isfinite(v) and v > 0):
+            raise BadInput(f"{name} must be a positive number (the FK accuracy), got {v}")
     if setup not in SETUPS:
         raise BadInput(f"setup must be one of {', '.join(SETUPS)}, got {setup!r}")
     if len(T_base_ee) != len(detections):
@@ -337,13 +381,59 @@ def calibrate_handeye(
         loss=loss,
         sigma_px0=max(pnp_rms / np.sqrt(2.0), 0.02),
     )
-    sxt, sxr = sigma_mm_deg(b.cov_camera[0])
-    szt, szr = sigma_mm_deg(b.cov_board)
+    X1, Z1 = b.T_cparent_camera[0], b.T_bparent_board
+    lin = chain_linearisation(
+        camera, X1, Z1, Ts, obs, sigma_px=b.sigma_px, robot_sigma=robot_sigma, loss=loss
+    )
+    cov_px, cov_fk = lin.covariances()
+    k = default_k(len(Ts)) if leave_out is None else leave_out
+    cov_lko: list[Array] | None = None
+    lko: LeaveKOut | None = None
+    if k > 0 and len(Ts) // k >= 3:
+
+        def solve(kept: list[int]) -> tuple[Array, Array] | None:
+            Ts_k = [Ts[i] for i in kept]
+            try:
+                check_motion(Ts_k)
+                bk = refine_chain(
+                    [camera],
+                    [X1],
+                    Z1,
+                    Ts_k,
+                    [
+                        ChainObservation(camera=0, pose=j, link=link, obj=obs[i].obj, px=obs[i].px)
+                        for j, i in enumerate(kept)
+                    ],
+                    robot_sigma=robot_sigma,
+                    loss=loss,
+                    sigma_px0=b.sigma_px,
+                )
+            except (DegenerateHandEye, ValueError):
+                return None
+            return bk.T_cparent_camera[0], bk.T_bparent_board
+
+        try:
+            if resolve_leave_out:
+                cov_lko, lko = jackknife(len(Ts), k, solve, [X1, Z1])
+            else:
+                c, lko = lin.leave_k_out(k)
+                cov_lko = [c[:6, :6], c[6:, 6:]]
+        except ValueError:
+            cov_lko, lko = None, None
+    g = 0 if lko is None else lko.groups_solved
+    ux = PoseUncertainty.combine(
+        cov_px[:6, :6], cov_fk[:6, :6], None if cov_lko is None else cov_lko[0], g
+    )
+    uz = PoseUncertainty.combine(
+        cov_px[6:, 6:], cov_fk[6:, 6:], None if cov_lko is None else cov_lko[1], g
+    )
+    sxt, sxr = ux.total.translation_mm, ux.total.rotation_deg
+    szt, szr = uz.total.translation_mm, uz.total.rotation_deg
     return HandEyeResult(
         setup=setup,
         method=best.method,
-        X=b.T_cparent_camera[0],
-        Z=b.T_bparent_board,
+        X=X1,
+        Z=Z1,
         rms_px=b.rms_px,
         sigma_X_t_mm=sxt,
         sigma_X_r_deg=sxr,
@@ -353,4 +443,10 @@ def calibrate_handeye(
         residuals_px=b.residuals_px,
         initial=tuple(initial),
         refined=True,
+        uncertainty_X=ux,
+        uncertainty_Z=uz,
+        leave_k_out=lko,
+        sigma_px=b.sigma_px,
+        robot_sigma_mm=robot_sigma_mm,
+        robot_sigma_deg=robot_sigma_deg,
     )

@@ -8,8 +8,9 @@ unchanged: the version object (its read-only keys ignored, poses in both forms c
 one camera object, the LeRobot columns, or a camera file of any format (ROS, OpenCV YAML/XML,
 Kalibr camchain, mrcal, calwatch YAML) in a non-JSON body. The route class rewrites such a body
 into the import's JSON before FastAPI validates it; a camera whose file carries no mounting is
-marked so that the route keeps that camera's mounting from the active version. An unreadable
-file is reported after authentication, by :func:`deferred_file_error`, never before it.
+marked so that the route keeps that camera's mounting from the active version. Only an admin's
+body is parsed (anyone else gets the route's 401 / 403 untouched), and an unreadable file is
+reported by :func:`deferred_file_error`, after authentication.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from fastapi import Request
 from fastapi.responses import JSONResponse, Response
 from fastapi.routing import APIRoute
 
+from service.api.auth import ROLE_RANK
 from service.api.render import camera_json, version_json
 from service.calibration.formats import (
     InvalidCalibrationFile,
@@ -217,6 +219,16 @@ def import_body(raw: bytes, content_type: str) -> tuple[bytes | None, list[str]]
     return json.dumps(_from_text(text, pending)).encode(), pending
 
 
+def _is_admin(request: Request) -> bool:
+    """Whether the request carries an admin token: only then is its body worth parsing."""
+    scheme, _, token = request.headers.get("authorization", "").partition(" ")
+    auth = getattr(request.app.state, "authenticator", None)
+    if scheme.lower() != "bearer" or not token.strip() or auth is None:
+        return False
+    who = auth.identify(token.strip())
+    return who is not None and ROLE_RANK[who.role] >= ROLE_RANK["admin"]
+
+
 class ImportRoute(APIRoute):
     """The import route: rewrites a file or a GET's output into the import's JSON first."""
 
@@ -224,6 +236,8 @@ class ImportRoute(APIRoute):
         handler = super().get_route_handler()
 
         async def route(request: Request) -> Response:
+            if not _is_admin(request):
+                return await handler(request)  # its auth dependency answers 401 / 403 first
             raw = await request.body()
             try:
                 new, pending = import_body(raw, request.headers.get("content-type", ""))

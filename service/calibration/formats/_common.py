@@ -177,6 +177,6 @@ def no_skew(cal: CameraCalibration, fmt: str) -> None:
     """Kalibr and mrcal have no skew term: refuse rather than drop it."""
     if cal.intrinsics.K[0, 1] != 0:
         raise UnsupportedByFormat(
-            f"camera {cal.camera_id}: K has a skew of {cal.intrinsics.K[0, 1]!r}, which {fmt} "
+            f"camera {cal.camera_id}: K has a skew of {float(cal.intrinsics.K[0, 1])!r}, which {fmt} "
             "cannot hold; use calwatch, ros or opencv"
         )

@@ -46,8 +46,8 @@ def parse_filestorage(text: str) -> dict[str, Any]:
     """``text`` read by ``cv2.FileStorage`` (format detected by OpenCV from the content)."""
     try:
         fs = cv2.FileStorage(text, cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
-    except cv2.error as e:
-        lines = str(e).strip().splitlines()
+    except (cv2.error, SystemError) as e:  # a malformed file: OpenCV's parser error
+        lines = str(e.__cause__ or e).strip().splitlines()
         msg = lines[-1] if lines else "parse error"
         raise InvalidCalibrationFile(f"not a readable OpenCV FileStorage file: {msg}") from None
     try:
@@ -98,6 +98,8 @@ def parse(text: str) -> tuple[str, dict[str, Any]]:
             return kind, out
     try:
         out = yaml.safe_load(text)
+    except RecursionError:
+        raise InvalidCalibrationFile("the file nests too deeply to be a calibration") from None
     except yaml.YAMLError as e:
         lines = str(e).strip().splitlines()
         raise InvalidCalibrationFile(

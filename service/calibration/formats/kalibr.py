@@ -188,7 +188,7 @@ def _kalibr_distortion(cal: CameraCalibration) -> tuple[str, list[float]]:
         return "equidistant", [float(x) for x in d]
     if m.model == "pinhole" and d[4] == 0:
         return "radtan", [float(x) for x in d[:4]]
-    what = f"k3 = {d[4]!r}" if m.model == "pinhole" else "k3..k6"
+    what = f"k3 = {float(d[4])!r}" if m.model == "pinhole" else "k3..k6"
     raise UnsupportedByFormat(
         f"camera {cal.camera_id}: its {m.model} model ({what}) cannot be written as a Kalibr "
         f"camchain (pinhole-radtan holds k1 k2 p1 p2, pinhole-equi the fisheye); formats that "

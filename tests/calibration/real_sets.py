@@ -75,7 +75,7 @@ def chessboard_detection(
     n = inner[0] * inner[1]
     h, w = gray.shape
     return CharucoDetection(
-        ids=np.arange(n),
+        ids=np.arange(n, dtype=np.int32),
         corners_px=c.reshape(-1, 2).astype(np.float64),
         n_markers=0,
         image_size=(w, h),
@@ -159,7 +159,7 @@ def visp_eye_in_hand_figures() -> dict[str, Any]:
 #: A tag's corners as the four inner corners of a 3 x 3 ChArUco board of the tag's size:
 #: ids 0, 1, 3, 2 are the tag's top-left, top-right, bottom-right, bottom-left (OpenCV order).
 #: The board frame differs from the tag frame by a fixed transform, which only changes Z.
-TAG_AS_BOARD_IDS = np.array([0, 1, 3, 2])
+TAG_AS_BOARD_IDS = np.array([0, 1, 3, 2], dtype=np.int32)
 
 
 def visp_eye_to_hand_figures() -> dict[str, Any]:
@@ -185,7 +185,10 @@ def visp_eye_to_hand_figures() -> dict[str, Any]:
     )
     Ts, dets, tag_px = [], [], []
     for i in range(1, 9):
-        tags = detect_tags(cv2.imread(str(d / f"franka_image-{i}.png")), cam, size_m=size)
+        image = cv2.imread(str(d / f"franka_image-{i}.png"))
+        if image is None:
+            raise ValueError(f"franka_image-{i}.png: not an image")
+        tags = detect_tags(image, cam, size_m=size)
         tag = next(t for t in tags if t.tag_id == exp["tag"]["id"])
         tag_px.append(tag.corners_px.copy())
         dets.append(

@@ -100,9 +100,23 @@ def _check_camera(out: Path, views: Views, n_views: int, res: Any) -> None:
     assert res.exit_code == 0, res.stderr
     cal = load_camera_file(out.read_text())
     true = views.camera
-    assert abs(cal.intrinsics.fx / true.fx - 1) < 0.01, (cal.intrinsics.fx, true.fx)
-    assert abs(cal.intrinsics.cx - true.cx) < 3.0 and abs(cal.intrinsics.cy - true.cy) < 3.0
+    # 10 views of the 640x360 render: fx -0.07 %, cx +0.23 px, cy +0.09 px from the PNGs
+    # (-0.16 %, -0.36 px, -0.16 px through the lossy mp4v codec)
+    assert abs(cal.intrinsics.fx / true.fx - 1) < 0.005, (cal.intrinsics.fx, true.fx)
+    assert abs(cal.intrinsics.cx - true.cx) < 1.0 and abs(cal.intrinsics.cy - true.cy) < 1.0
     assert f" {n_views} views" in res.stdout
+
+
+@pytest.fixture(scope="module")
+def reference_K(files: dict[str, Path]) -> np.ndarray:
+    """K calibrated from the PNG directory: a lossless source must give exactly this."""
+    res, out = _intrinsics(files, str(files["imgs"]))
+    assert res.exit_code == 0, res.stderr
+    return load_camera_file(out.read_text()).intrinsics.K
+
+
+def _same_K(out: Path, K: np.ndarray) -> None:
+    assert np.allclose(load_camera_file(out.read_text()).intrinsics.K, K, rtol=0, atol=1e-9)
 
 
 def _one_line_error(res: Any) -> str:
@@ -129,7 +143,9 @@ def test_directory_and_glob_give_the_same_views(views: Views, files: dict[str, P
 
 
 @pytest.mark.parametrize(("fourcc", "ext"), [("FFV1", "avi"), ("mp4v", "mp4")])
-def test_video_file(views: Views, files: dict[str, Path], fourcc: str, ext: str) -> None:
+def test_video_file(
+    views: Views, files: dict[str, Path], fourcc: str, ext: str, reference_K: np.ndarray
+) -> None:
     path = files["dir"] / f"capture.{ext}"
     h, w = views.images[0].shape[:2]
     vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*fourcc), 1 / PERIOD_S, (w, h), False)
@@ -139,6 +155,8 @@ def test_video_file(views: Views, files: dict[str, Path], fourcc: str, ext: str)
     vw.release()
     res, out = _intrinsics(files, str(path))
     _check_camera(out, views, 10, res)
+    if fourcc == "FFV1":  # lossless
+        _same_K(out, reference_K)
     assert "capture." + ext + "#9" in res.stdout  # frames are named by their index
     res, out = _intrinsics(files, str(path), extra=("--every", "2"))
     _check_camera(out, views, 5, res)
@@ -212,13 +230,16 @@ def write_bag(
 @pytest.mark.parametrize(
     ("kind", "encoding"), [("ros1", "mono8"), ("ros2", "png"), ("mcap", "rgb8"), ("ros1", "mono16")]
 )
-def test_bags(views: Views, files: dict[str, Path], kind: str, encoding: str) -> None:
+def test_bags(
+    views: Views, files: dict[str, Path], kind: str, encoding: str, reference_K: np.ndarray
+) -> None:
     bag = files["dir"] / f"cap_{kind}_{encoding}{'.bag' if kind == 'ros1' else ''}"
     rows = [(100.0 + PERIOD_S * i, im) for i, im in enumerate(views.images)]
     noise = np.full_like(views.images[0], 128)
     write_bag(bag, {"/cam/image": rows, "/other/image": [(100.0, noise)]}, kind, encoding)
     res, out = _intrinsics(files, str(bag), extra=("--topic", "/cam/image"))
     _check_camera(out, views, 10, res)
+    _same_K(out, reference_K)
     assert "/cam/image@100.900000" in res.stdout  # named by the header stamp
     if kind == "mcap":  # the bare .mcap file inside the bag directory reads the same
         (mcap,) = bag.glob("*.mcap")
@@ -233,7 +254,7 @@ def test_bags(views: Views, files: dict[str, Path], kind: str, encoding: str) ->
 # --- inverted prints and the corner fraction -------------------------------------------------------
 
 
-def test_inverted_print(views: Views, files: dict[str, Path]) -> None:
+def test_inverted_print(views: Views, files: dict[str, Path], reference_K: np.ndarray) -> None:
     d = files["dir"] / "inverted"
     d.mkdir(exist_ok=True)
     for i, im in enumerate(views.images):
@@ -244,6 +265,7 @@ def test_inverted_print(views: Views, files: dict[str, Path]) -> None:
     assert "dictionary" not in line and not out.exists()
     res, out = _intrinsics(files, str(d), extra=("--inverted",))
     _check_camera(out, views, 10, res)
+    _same_K(out, reference_K)
     # a normal print read with --inverted says the opposite
     res, _ = _intrinsics(files, str(files["imgs"]), extra=("--inverted",))
     assert "drop --inverted" in _one_line_error(res)

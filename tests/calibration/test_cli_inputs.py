@@ -553,3 +553,84 @@ def test_every_stereo_warning_is_printed(stereo_rig: dict[str, Any]) -> None:
     for w in warnings:
         assert f"  warning: {w}" in lines
         assert lines.index(f"  warning: {w}") > 0 and lines[0].startswith("T_left_right")
+
+
+# --- a real set: POSES as a robot log CSV -------------------------------------------------------
+
+REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real"
+INDUSTRIAL = REAL / "industrial_calibration_charuco_handeye"
+
+
+@pytest.mark.skipif(
+    not INDUSTRIAL.is_dir(), reason=f"the real data set {INDUSTRIAL} is absent (../shared)"
+)
+def test_real_eye_to_hand_from_a_quaternion_csv(tmp_path: Path) -> None:
+    """ROS-Industrial's 16 photos with their x,y,z,qx,qy,qz,qw flange poses, as a CSV."""
+    from service.geometry import T_from_quat_xyzw, rotation_angle_rad
+    from service.vision.camera import CameraModel
+
+    d = INDUSTRIAL
+    with (tmp_path / "poses.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["image", "x", "y", "z", "qx", "qy", "qz", "qw"])
+        for e in yaml.safe_load((d / "cal_data.yaml").read_text())["data"]:
+            p = yaml.safe_load((d / e["pose"]).read_text())
+            w.writerow(
+                [str(d / e["image"]), *(p[k] for k in ("x", "y", "z", "qx", "qy", "qz", "qw"))]
+            )
+    (tmp_path / "board.yaml").write_text(
+        yaml.safe_dump(
+            {
+                "squares_x": 5,
+                "squares_y": 7,
+                "square_length": 0.036195,
+                "marker_length": 0.018256,
+                "dictionary": "DICT_6X6_250",
+            }
+        )
+    )
+    cam = CameraModel(
+        model="pinhole",
+        width=1600,
+        height=1200,
+        K=np.array([[1352.02747, 0, 789.67065], [0, 1356.14287, 627.2995], [0, 0, 1]]),
+        dist=np.zeros(5),
+    )
+    (tmp_path / "cam.yaml").write_text(
+        to_calwatch_yaml(
+            CameraCalibration(
+                camera_id="mako",
+                serial="",
+                intrinsics=cam,
+                parent="base",
+                T_parent_camera=np.eye(4),
+            )
+        )
+    )
+    out = tmp_path / "he.yaml"
+    res = runner.invoke(
+        app,
+        [
+            "calibrate",
+            "handeye",
+            "--board",
+            str(tmp_path / "board.yaml"),
+            "--intrinsics",
+            str(tmp_path / "cam.yaml"),
+            "--setup",
+            "eye-to-hand",
+            "--poses",
+            str(tmp_path / "poses.csv"),
+            "--out",
+            str(out),
+        ],
+    )
+    assert res.exit_code == 0, res.stderr
+    assert "from 14 poses" in res.stdout and res.stderr.count("dropped ") == 2
+    X = np.array(yaml.safe_load(out.read_text())["T_base_camera"]["matrix"])
+    guess = T_from_quat_xyzw(
+        [-0.019646, 1.27843, 0.283965], [-0.048080, -0.558686, 0.827604, -0.025104]
+    )
+    # upstream's initial guess (README: Calwatch lands ~10 mm and 0.2 deg from it)
+    assert np.linalg.norm(X[:3, 3] - guess[:3, 3]) < 0.02
+    assert np.degrees(rotation_angle_rad(X[:3, :3], guess[:3, :3])) < 1.0

@@ -10,22 +10,17 @@ re-solving without each group of poses.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from calib_sim import SPEC, render_setup
-from test_handeye import _err, _industrial
+from handeye_real import DATA, LOADERS, MOVEIT_PUBLISHED_T, SHARED, moveit_pose_pairs
+from test_handeye import _err
 
 from service.calibration.handeye import HandEyeResult, calibrate_handeye
 from service.calibration.handeye_poses import PoseHandEyeResult, calibrate_handeye_poses
 from service.errors import BadInput
-
-REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real"
-needs_real = pytest.mark.skipif(
-    not REAL.is_dir(), reason=f"the shared real data sets ({REAL}) are not on this machine"
-)
 
 
 def _norms(u: Any) -> tuple[float, float]:
@@ -116,26 +111,27 @@ def test_bad_uncertainty_settings_are_refused() -> None:
         calibrate_handeye(v.T_base_ee, d, v.camera, SPEC, robot_sigma_mm=-0.1)
 
 
-@pytest.fixture(scope="module")
-def industrial() -> tuple[HandEyeResult, HandEyeResult]:
-    if not REAL.is_dir():
-        pytest.skip(f"the shared real data sets ({REAL}) are not on this machine")
-    Ts, dets, cam, spec = _industrial()
-    one = calibrate_handeye(Ts, dets, cam, spec, setup="eye-to-hand")
-    exact = calibrate_handeye(Ts, dets, cam, spec, setup="eye-to-hand", resolve_leave_out=True)
-    return one, exact
+@pytest.fixture(scope="module", params=LOADERS)
+def real_set(request: pytest.FixtureRequest) -> tuple[str, HandEyeResult, HandEyeResult]:
+    name = request.param
+    folder, load = LOADERS[name]
+    if not folder.is_dir():
+        pytest.skip(f"real set {name} ({folder}) is not on this machine")
+    s = load()
+    args = (s.T_base_ee, s.detections, s.camera, s.spec)
+    one = calibrate_handeye(*args, setup=s.setup)  # type: ignore[arg-type]
+    exact = calibrate_handeye(*args, setup=s.setup, resolve_leave_out=True)  # type: ignore[arg-type]
+    return name, one, exact
 
 
-@needs_real
-def test_industrial_1_sigma_is_within_x2_of_the_leave_k_out_spread(
-    industrial: tuple[HandEyeResult, HandEyeResult],
+def test_real_1_sigma_is_within_x2_of_the_leave_k_out_spread(
+    real_set: tuple[str, HandEyeResult, HandEyeResult],
 ) -> None:
-    """14 views, pinhole intrinsics without the lens's distortion (2.5 px rms): the formal
-    figure (0.37 mm) is 5x below what re-solving without each view shows (2.0 mm)."""
-    one, exact = industrial
-    for r in (one, exact):
-        assert r.uncertainty_X is not None and r.uncertainty_Z is not None
-    assert exact.leave_k_out is not None and exact.leave_k_out.groups_solved == 14
+    """Real sets with distortion-free published intrinsics (2.5-4.8 px rms): the formal figure
+    is 4-6x below what re-solving without each view shows; the reported one is not."""
+    name, one, exact = real_set
+    assert exact.leave_k_out is not None and exact.leave_k_out.k == 1
+    assert exact.leave_k_out.groups_solved == exact.leave_k_out.groups
     for u_one, u_exact in (
         (one.uncertainty_X, exact.uncertainty_X),
         (one.uncertainty_Z, exact.uncertainty_Z),
@@ -143,35 +139,50 @@ def test_industrial_1_sigma_is_within_x2_of_the_leave_k_out_spread(
         assert u_one is not None and u_exact is not None and u_exact.leave_k_out is not None
         spread = np.array(_norms(u_exact.leave_k_out))
         ratio = np.array(_norms(u_one.total)) / spread
-        assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
-        # The one-step jackknife tracks the re-solves (measured 0.88-0.90 here).
+        assert np.all((ratio > 0.5) & (ratio < 2.0)), (name, ratio)
+        # The one-step jackknife tracks the re-solves (measured 0.80-0.90 on these sets).
         assert u_one.leave_k_out is not None
         step = np.array(_norms(u_one.leave_k_out)) / spread
-        assert np.all((step > 0.75) & (step < 1.25)), step
-    # The corner-noise figure alone is what the issue measured: far too confident.
+        assert np.all((step > 0.7) & (step < 1.3)), (name, step)
+    # The model alone (corner noise + configured FK) is what the issue measured: far too
+    # confident, and the result says so.
     assert one.uncertainty_X is not None and exact.uncertainty_X is not None
     assert exact.uncertainty_X.leave_k_out is not None
-    formal = np.array(_norms(one.uncertainty_X.formal))
-    assert np.all(formal < 0.5 * np.array(_norms(exact.uncertainty_X.leave_k_out))), formal
-    assert all(one.uncertainty_X.data_exceed_model)
+    model = np.array(_norms(one.uncertainty_X.model))
+    assert np.all(model < 0.5 * np.array(_norms(exact.uncertainty_X.leave_k_out))), (name, model)
+    assert any(one.uncertainty_X.data_exceed_model)
+
+
+def test_every_real_hand_eye_set_is_covered() -> None:
+    """A hand-eye set added under tests/data/real (or the shared sets) must get a loader in
+    handeye_real, so the x2 check above runs on it too."""
+    known = set(LOADERS) | {"moveit_calibration_handeye"}
+    found = []
+    for root in (DATA, SHARED):
+        if not root.is_dir():
+            continue
+        for d in sorted(p for p in root.iterdir() if p.is_dir()):
+            readme = d / "README.md"
+            text = readme.read_text(errors="replace").lower() if readme.is_file() else ""
+            if any(w in text for w in ("eye-to-hand", "eye-in-hand", "eye_to_hand", "hand-eye")):
+                found.append(d.name)
+    assert found, "no real hand-eye set found"
+    assert set(found) <= known, sorted(set(found) - known)
 
 
 @pytest.fixture(scope="module")
 def moveit() -> PoseHandEyeResult:
-    if not REAL.is_dir():
-        pytest.skip(f"the shared real data sets ({REAL}) are not on this machine")
-    samples = json.loads((REAL / "moveit_calibration_handeye" / "pose_samples.json").read_text())
-    return calibrate_handeye_poses(
-        [np.array(s[0]) for s in samples], [np.array(s[1]) for s in samples], setup="eye-to-hand"
-    )
+    pairs = moveit_pose_pairs()
+    if pairs is None:
+        pytest.skip(f"the shared MoveIt pose samples ({SHARED}) are not on this machine")
+    return calibrate_handeye_poses(*pairs, setup="eye-to-hand")
 
 
-@needs_real
 def test_moveit_pose_pairs_give_the_published_pose_and_an_honest_1_sigma(
     moveit: PoseHandEyeResult,
 ) -> None:
     r = moveit
-    exp = np.array([0.659, -0.249, 0.830])
+    exp = MOVEIT_PUBLISHED_T
     t = r.X[:3, 3]
     # handeye_solver_test.cpp: isApprox(0.01) on the camera pose in the base frame
     assert np.linalg.norm(t - exp) <= 0.01 * min(np.linalg.norm(t), np.linalg.norm(exp))

@@ -38,9 +38,10 @@ BAD_POSES = {
     "quaternion_norm": {"translation": [0, 0, 0], "quaternion_xyzw": [0, 0, 0, 1.01]},
     "quaternion_nan": {"translation": [0, 0, 0], "quaternion_xyzw": [0, 0, float("nan"), 1]},
     "half_a_pose": {"translation": [0, 0, 0]},
+    # Both forms are taken when they agree (a GET's pose posted back); here they do not.
     "both_forms": {
         "matrix": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]],
-        "translation": [0, 0, 0],
+        "translation": [0.1, 0, 0],
         "quaternion_xyzw": [0, 0, 0, 1],
     },
 }

@@ -357,6 +357,95 @@ def ros_fisheye_figures() -> dict[str, Any]:
     }
 
 
+# --- ROS fisheye stereo pair (image_pipeline pull request 439) -----------------------------
+
+
+def _same_board_orientation(left: CharucoDetection, right: CharucoDetection) -> CharucoDetection:
+    """``right`` with its corners reversed when its board runs the other way from ``left``'s.
+
+    A chessboard with an even number of inner corners both ways looks the same turned by 180
+    deg, so findChessboardCorners may start from opposite corners in the two images of a pair;
+    the cameras of this rig are nearly parallel, so the first-to-last-corner directions agree
+    when the orderings do.
+    """
+    dl = left.corners_px[-1] - left.corners_px[0]
+    dr = right.corners_px[-1] - right.corners_px[0]
+    if float(np.dot(dl, dr)) >= 0:
+        return right
+    return CharucoDetection(
+        ids=right.ids,
+        corners_px=right.corners_px[::-1].copy(),
+        n_markers=0,
+        image_size=right.image_size,
+    )
+
+
+def ros_fisheye_stereo_figures() -> dict[str, Any]:
+    """Rotation and baseline direction of a fisheye pair: Calwatch, cv2.fisheye.stereoCalibrate
+    and the ROS tool's published rectification (its square size was not recorded)."""
+    d = DATA / "ros_fisheye_stereo"
+    exp = json.loads((d / "expected.json").read_text())
+    inner = (exp["pattern_size_inner_corners"][0], exp["pattern_size_inner_corners"][1])
+    spec = chessboard_spec(inner, 1.0)  # baseline comes out in squares
+    left, right, flipped = [], [], 0
+    for n in exp["pairs"]:
+        lt = chessboard_detection(d / f"left-{n}.png", inner, 5)
+        rt0 = chessboard_detection(d / f"right-{n}.png", inner, 5)
+        rt = _same_board_orientation(lt, rt0)
+        flipped += rt is not rt0
+        left.append(lt)
+        right.append(rt)
+    cfg = IntrinsicsConfig(outlier_floor_px=10.0, leave_out=False, cross_validate=False)
+    t0 = time.perf_counter()
+    cl = calibrate_intrinsics(_frames(left, exp["pairs"]), spec, "fisheye", config=cfg).camera
+    cr = calibrate_intrinsics(_frames(right, exp["pairs"]), spec, "fisheye", config=cfg).camera
+    s = stereo_calibrate(cl, cr, list(zip(left, right, strict=True)), spec)
+    elapsed = time.perf_counter() - t0
+    T_rl = invert(s.T_left_right)
+    # plain OpenCV: fisheye.calibrate per camera, then fisheye.stereoCalibrate, intrinsics fixed
+    obj = [spec.corners_board()[det.ids].reshape(1, -1, 3) for det in left]
+    lp = [det.corners_px.reshape(1, -1, 2) for det in left]
+    rp = [det.corners_px.reshape(1, -1, 2) for det in right]
+    size = left[0].image_size
+    fl = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC + cv2.fisheye.CALIB_FIX_SKEW
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-9)
+    _, K1, D1, _, _ = cv2.fisheye.calibrate(
+        obj, lp, size, np.zeros((3, 3)), np.zeros((4, 1)), flags=fl, criteria=crit
+    )
+    _, K2, D2, _, _ = cv2.fisheye.calibrate(
+        obj, rp, size, np.zeros((3, 3)), np.zeros((4, 1)), flags=fl, criteria=crit
+    )
+    rms_cv, _, _, _, _, R_cv, T_cv = cv2.fisheye.stereoCalibrate(
+        obj, lp, rp, K1, D1, K2, D2, size, flags=cv2.fisheye.CALIB_FIX_INTRINSIC, criteria=crit
+    )[:7]
+    R1, R2 = np.array(exp["R1_left"]), np.array(exp["R2_right"])
+    R_pub = R2.T @ R1  # stereoRectify: R1 X_left and R2 X_right share the rectified frame
+    t_pub = R2.T @ np.array([exp["Tx_rectified"], 0.0, 0.0])
+
+    def direction_deg(t: Any) -> float:
+        u = np.asarray(t, dtype=np.float64).ravel()
+        c = float(np.dot(u / np.linalg.norm(u), t_pub / np.linalg.norm(t_pub)))
+        return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+    return {
+        "n_pairs": s.n_pairs,
+        "flipped_right": flipped,
+        "calwatch_rot_err_deg": float(np.degrees(rotation_angle_rad(T_rl[:3, :3], R_pub))),
+        "calwatch_dir_err_deg": direction_deg(T_rl[:3, 3]),
+        "calwatch_sigma_r_deg": float(np.linalg.norm(s.sigma_r_deg)),
+        "calwatch_baseline_squares": s.baseline_m,  # square 1.0
+        "calwatch_rms_px": s.rms_px,
+        "calwatch_warnings": list(s.warnings),
+        "opencv_rot_err_deg": float(np.degrees(rotation_angle_rad(np.asarray(R_cv), R_pub))),
+        "opencv_dir_err_deg": direction_deg(T_cv),
+        "opencv_baseline_squares": float(np.linalg.norm(T_cv)),
+        "opencv_rms_px": float(rms_cv),
+        "published_om_rad": R_to_rvec(R_pub).tolist(),
+        "published_baseline": abs(exp["Tx_rectified"]),
+        "seconds": elapsed,
+    }
+
+
 # --- OpenCV's left chessboard images (../shared, when present) ------------------------------
 
 
@@ -441,6 +530,17 @@ def main() -> None:
         f"{f['calwatch_sigma_fx_px']:.2f}); without corner rejection and warp: "
         f"{_fmt(f['calwatch_plain'])}; {f['calwatch_plain_rms_px']:.3f} | "
         f"{_fmt(f['opencv'])}; {f['opencv_rms_px']:.3f} | {_fmt(f['published'])}; not recorded |"
+    )
+    g = ros_fisheye_stereo_figures()
+    rows.append(
+        f"| `ros_fisheye_stereo` ({g['n_pairs']} pairs, chessboard 6x8, fisheye + fisheye) | "
+        "rotation; baseline direction: distance from the published (deg); baseline (squares); "
+        f"rms (px) | {g['calwatch_rot_err_deg']:.2f} (1-sigma {g['calwatch_sigma_r_deg']:.2f}); "
+        f"{g['calwatch_dir_err_deg']:.2f}; {g['calwatch_baseline_squares']:.3f}; "
+        f"{g['calwatch_rms_px']:.2f} | {g['opencv_rot_err_deg']:.2f}; "
+        f"{g['opencv_dir_err_deg']:.2f}; {g['opencv_baseline_squares']:.3f}; "
+        f"{g['opencv_rms_px']:.2f} | 0; 0; {g['published_baseline']:.5f} in the unrecorded "
+        "square's unit |"
     )
     if (SHARED / "opencv_chessboard_stereo").is_dir():
         o = opencv_left_intrinsics_figures()

@@ -9,6 +9,7 @@ import pytest
 from real_sets import (
     bouguet_stereo_figures,
     ros_fisheye_figures,
+    ros_fisheye_stereo_figures,
     visp_eye_in_hand_figures,
     visp_eye_to_hand_figures,
 )
@@ -27,6 +28,11 @@ def visp_eth() -> dict[str, Any]:
 @pytest.fixture(scope="module")
 def fisheye() -> dict[str, Any]:
     return ros_fisheye_figures()
+
+
+@pytest.fixture(scope="module")
+def fisheye_pair() -> dict[str, Any]:
+    return ros_fisheye_stereo_figures()
 
 
 @pytest.fixture(scope="module")
@@ -119,3 +125,21 @@ def test_ros_fisheye_reproduces_the_published_intrinsics(fisheye: dict[str, Any]
     assert np.all(np.abs(v[:2] / pub[:2] - 1) < 0.015), v
     assert np.all(np.abs(v[2:] - pub[2:]) < 3.0), v
     assert fisheye["calwatch_rms_px"] < fisheye["opencv_rms_px"]
+
+
+def test_ros_fisheye_pair_rotation_and_baseline_direction_match_the_published(
+    fisheye_pair: dict[str, Any],
+) -> None:
+    assert fisheye_pair["n_pairs"] == 12
+    # Published: the ROS tool's own joint fisheye solve over all 46 pairs (its intrinsics differ
+    # from ours by ~1.5 px in focal length); here 12 pairs with intrinsics fixed per camera.
+    # Measured: Calwatch 0.48 deg / 0.73 deg, OpenCV's fisheye.stereoCalibrate 1.13 / 1.49.
+    # Calwatch must hold the published rotation within 2 of its reported 1-sigma and 1 deg,
+    # and the baseline direction within 1.5 deg; plain OpenCV within 1.5 and 2 deg.
+    r, sig = fisheye_pair["calwatch_rot_err_deg"], fisheye_pair["calwatch_sigma_r_deg"]
+    assert r < 2 * sig and r < 1.0, (r, sig)
+    assert fisheye_pair["calwatch_dir_err_deg"] < 1.5
+    assert fisheye_pair["opencv_rot_err_deg"] < 1.5 and fisheye_pair["opencv_dir_err_deg"] < 2.0
+    # both solvers agree on the baseline's length in squares (its unit is not published)
+    b_cw, b_cv = fisheye_pair["calwatch_baseline_squares"], fisheye_pair["opencv_baseline_squares"]
+    assert abs(b_cw / b_cv - 1) < 0.01

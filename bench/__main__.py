@@ -53,6 +53,7 @@ BUDGETS: dict[str, tuple[float, bool]] = {
     "recalibration": (200.0, True),
     "render": (90.0, True),
     "robot": (60.0, False),
+    "stereo": (150.0, True),
 }
 #: the whole run's limit (issue 9: under 15 minutes), kept a minute clear of it
 TOTAL_BUDGET_S = 840.0

@@ -129,25 +129,27 @@ def _delete_d_sigma(
     return float(np.sqrt(var[:3].sum())) * 1000, float(np.degrees(np.sqrt(var[3:].sum())))
 
 
-def _chessboard_stereo() -> tuple[CameraModel, CameraModel, list[Any], CharucoSpec] | None:
-    """The OpenCV sample pairs: 9x6 inner corners (a 10x7 ChArUco id layout), square 25 mm."""
+Loaded = tuple[CameraModel, CameraModel, list[Any], CharucoSpec]
+
+
+def _chessboard_pairs(d: Path, names: list[str], square_m: float) -> Loaded | None:
+    """OpenCV's / Bouguet's sample pairs ``left<NN>.jpg``, ``right<NN>.jpg``: 9x6 inner corners
+    (the corner ids of a 10x7 ChArUco board), each camera calibrated on its own images."""
     import cv2
 
     from service.calibration.intrinsics import IntrinsicsConfig, calibrate_intrinsics
     from service.vision.charuco import CharucoFrames
 
-    d = SHARED / "opencv_chessboard_stereo"
     if not d.is_dir():
         return None
     spec = CharucoSpec(
         squares_x=10,
         squares_y=7,
-        square_length_m=0.025,
-        marker_length_m=0.0125,
+        square_length_m=square_m,
+        marker_length_m=square_m / 2,
         dictionary="DICT_4X4_50",
     )
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.1)
-    names = [f"{i:02d}" for i in [*range(1, 10), *range(11, 15)]]
 
     def detect(path: Path) -> CharucoDetection:
         g = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
@@ -173,14 +175,24 @@ def _chessboard_stereo() -> tuple[CameraModel, CameraModel, list[Any], CharucoSp
             frames, spec, "pinhole", config=IntrinsicsConfig(outlier_floor_px=10.0)
         )
         sides.append((cal.camera, dets))
+        _COVS[d.name + side] = cal.covariance
     return sides[0][0], sides[1][0], list(zip(sides[0][1], sides[1][1], strict=True)), spec
 
 
+#: each camera's intrinsics covariance, by set directory name + side (filled by the loader)
+_COVS: dict[str, Any] = {}
+_NAMES = [f"{i:02d}" for i in [*range(1, 10), *range(11, 15)]]
+BOUGUET = ROOT / "tests" / "data" / "real" / "bouguet_stereo_example5"
+
+
 #: real stereo sets: name -> loader (left, right, pairs, spec) or None when absent
-REAL_SETS: dict[
-    str, Callable[[], tuple[CameraModel, CameraModel, list[Any], CharucoSpec] | None]
-] = {
-    "opencv_chessboard_stereo": _chessboard_stereo,
+REAL_SETS: dict[str, Callable[[], Loaded | None]] = {
+    # the print's square is undocumented: 25 mm as the sample's left_intrinsics.yml records it
+    "opencv_chessboard_stereo": lambda: _chessboard_pairs(
+        SHARED / "opencv_chessboard_stereo", _NAMES, 0.025
+    ),
+    # the same 13 pairs (byte-identical), Bouguet's 30 mm squares and his published result
+    "bouguet_stereo_example5": lambda: _chessboard_pairs(BOUGUET, _NAMES, 0.030),
 }
 
 
@@ -216,6 +228,25 @@ def _real(name: str, quick: bool) -> list[dict[str, Any]]:
             f"tolerance {r.square.tolerance:.4f}",
         ),
     ]
+    covs = (_COVS.get(name + "left"), _COVS.get(name + "right"))
+    ri = stereo_calibrate(left, right, pairs, spec, intrinsics_cov=covs)
+    rows += [
+        _row(
+            b,
+            "with the intrinsics' covariance: 1-sigma translation",
+            round(ri.sigma_translation_mm, 4),
+            "mm",
+            "intrinsics from the same 13 views, propagated",
+        ),
+        _row(
+            b,
+            "with the intrinsics' covariance: 1-sigma rotation",
+            round(ri.sigma_rotation_deg, 5),
+            "deg",
+        ),
+    ]
+    if name == "bouguet_stereo_example5":
+        rows.extend(_against_published(r))
     for d in (2,) if quick else (2, 3):
         st, sr = _delete_d_sigma(left, right, pairs, spec, r, d)
         rows.append(_row(b, f"leave-{d}-out 1-sigma translation", round(st, 4), "mm"))
@@ -239,6 +270,47 @@ def _real(name: str, quick: bool) -> list[dict[str, Any]]:
             )
         )
     return rows
+
+
+def _against_published(r: StereoResult) -> list[dict[str, Any]]:
+    """Bouguet's own solve (14 pairs, intrinsics re-estimated; his +- is about 3 sigma)."""
+    import json
+
+    from service.geometry import T_from_rvec_tvec, rotation_angle_rad
+
+    exp = json.loads((BOUGUET / "expected.json").read_text())
+    T_lr_pub = np.linalg.inv(
+        T_from_rvec_tvec(np.array(exp["om_rad"]), np.array(exp["T_mm"]) / 1000.0)
+    )
+    b = "stereo/real/bouguet_stereo_example5"
+    dt = float(np.linalg.norm(r.T_left_right[:3, 3] - T_lr_pub[:3, 3])) * 1000
+    dr = float(np.degrees(rotation_angle_rad(r.T_left_right[:3, :3], T_lr_pub[:3, :3])))
+    db = r.baseline_m * 1000 - float(exp["baseline_mm"])
+    return [
+        _row(b, "baseline - published", round(db, 4), "mm", f"published {exp['baseline_mm']}"),
+        _row(
+            b,
+            "|baseline - published| / reported 1-sigma",
+            round(abs(db) / r.sigma_baseline_mm, 3),
+            "ratio",
+        ),
+        _row(b, "translation - published", round(dt, 4), "mm"),
+        _row(b, "rotation - published", round(dr, 5), "deg"),
+        _row(
+            b,
+            "(translation - published) / reported 1-sigma",
+            round(dt / r.sigma_translation_mm, 3),
+            "ratio",
+            "published sigma not included",
+        ),
+        _row(
+            b,
+            "(rotation - published) / reported 1-sigma",
+            round(dr / r.sigma_rotation_deg, 3),
+            "ratio",
+            "published sigma not included",
+        ),
+    ]
 
 
 def run(quick: bool = False) -> list[dict[str, Any]]:

@@ -4,11 +4,21 @@
 over every pair with each camera's own lens model (``stereo_solve``), so any model pair works:
 pinhole, rational (all eight coefficients) and fisheye, mixed or not.
 
-Uncertainty: the formal 1-sigma (the corner noise the residuals imply, propagated through the
-Jacobian) only knows about independent corner noise. The spread of leave-out re-solves over the
-pairs (a delete-a-group jackknife) also sees what the model leaves out: intrinsics error, a
-poorly synchronised or bad pair, a bent board. The reported 1-sigma is the larger of the two
-per axis, and a warning says when the spread dominates.
+Uncertainty, three parts (each kept in the result, so a user sees which one dominates):
+
+- formal: the corner noise the residuals imply, through the fit's Jacobian; it knows only
+  independent corner noise;
+- leave-out: the spread of re-solves with each group of pairs left out (a delete-a-group
+  jackknife, leave-one-out up to 20 pairs). It also sees what varies from pair to pair and the
+  model leaves out: a poorly synchronised or bad pair, a bent board, a lens the model does not
+  quite fit;
+- intrinsics: the fixed intrinsics' own covariance, when given, propagated through the fit.
+  An error of the intrinsics moves every pair alike, so neither of the others can show it.
+
+Per axis, the reported variance is the leave-out one where it exceeds the formal one by more
+than the jackknife's own scatter explains (``handeye_uncertainty.significant_ratio``: its 95 %
+chi-square quantile; taking the larger every time overstates the 1-sigma on clean data), else
+the formal one; plus the intrinsics' share. A warning says when the spread dominates.
 
 The square-length check (``stereo_check``) triangulates the board through the result: the
 cameras' rays must meet to within the corner noise, and the board must come out its size to
@@ -25,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.calibration.bundle import sigma_mm_deg
+from service.calibration.handeye_uncertainty import significant_ratio
 from service.calibration.stereo_check import (
     MIN_COMMON_CORNERS,
     SquareCheck,
@@ -34,6 +45,7 @@ from service.calibration.stereo_solve import (
     PairObservation,
     StereoFit,
     fit_stereo,
+    intrinsics_covariance,
     jackknife,
     pose_delta,
 )
@@ -57,8 +69,9 @@ class StereoResult:
     """``T_left_right`` with its 1-sigma per axis: translation (3,) mm in the left camera's
     frame, rotation (3,) deg about the right camera's axes (a right perturbation).
 
-    sigma_*: the reported values, per axis the larger of formal_* (corner noise through the
-    Jacobian) and leave_out_* (the jackknife over pairs; NaN with too few pairs).
+    sigma_*: the reported values (module docstring) from formal_* (corner noise through the
+    Jacobian), leave_out_* (the jackknife over pairs; NaN with too few pairs) and
+    intrinsics_* (the given intrinsics covariances propagated; zero without them).
     used_pairs: indices of the input pairs that entered the solve; pair_rms_px: their rms.
     """
 
@@ -74,6 +87,8 @@ class StereoResult:
     leave_out_sigma_t_mm: Array = field(repr=False)
     leave_out_sigma_r_deg: Array = field(repr=False)
     leave_out_groups: int
+    intrinsics_sigma_t_mm: Array = field(repr=False)
+    intrinsics_sigma_r_deg: Array = field(repr=False)
     sigma_px: float
     rms_left_px: float
     rms_right_px: float
@@ -124,6 +139,10 @@ class StereoResult:
                     "translation_mm": nan_none(self.leave_out_sigma_t_mm),
                     "rotation_deg": nan_none(self.leave_out_sigma_r_deg),
                     "groups": self.leave_out_groups,
+                },
+                "intrinsics": {
+                    "translation_mm": self.intrinsics_sigma_t_mm.tolist(),
+                    "rotation_deg": self.intrinsics_sigma_r_deg.tolist(),
                 },
             },
             "square_length_check": self.square.to_json(),
@@ -219,13 +238,16 @@ def stereo_calibrate(
     n_sigma: float = 3.0,
     max_groups: int = 20,
     leave_out: bool = True,
+    intrinsics_cov: tuple[Array | None, Array | None] = (None, None),
 ) -> StereoResult:
     """``T_left_right`` from synchronized pairs, intrinsics fixed, any two lens models.
 
     A pair counts when each camera sees at least 6 corners (not necessarily the same ones).
     ``n_sigma``: the square-length check's tolerance in its own sigmas; ``max_groups``: the
     jackknife's groups (leave-one-out up to that many pairs); ``leave_out`` False skips the
-    jackknife (the 1-sigma is then the formal one). Raises BadInput with fewer than 3
+    jackknife (the 1-sigma is then the formal one). ``intrinsics_cov``: each camera's (P, P)
+    intrinsics covariance (``IntrinsicsResult.covariance``, ``PARAM_NAMES`` order) when known,
+    propagated into the 1-sigma (the intrinsics stay fixed). Raises BadInput with fewer than 3
     usable pairs.
     """
     used, obs, poses = _observations(left, right, pairs, spec)
@@ -255,16 +277,34 @@ def stereo_calibrate(
             f"only {len(used)} pairs: no leave-out spread, the 1-sigma is the formal one "
             f"(corner noise only); use {MIN_JACKKNIFE_PAIRS} or more pairs"
         )
-    s_t = np.fmax(f_t, j_t)
-    s_r = np.fmax(f_r, j_r)
+    # per axis: the leave-out variance where it exceeds the formal one by more than its own
+    # scatter explains (as hand-eye's), else the formal one; plus the intrinsics' share
+    lim = significant_ratio(groups) if deltas is not None else float("inf")
+    use_jk = (
+        np.nan_to_num(np.concatenate([j_t, j_r]) ** 2, nan=0.0)
+        > lim * np.concatenate([f_t, f_r]) ** 2
+    )
+    cov_i = np.zeros((6, 6))
+    if any(c is not None for c in intrinsics_cov):
+        try:
+            cov_i = intrinsics_covariance(left, right, obs, fit, *intrinsics_cov)
+        except ValueError as e:
+            raise BadInput(str(e)) from e
+    i_t, i_r = sigma_mm_deg(cov_i)
+    sel: Array = np.where(use_jk, np.concatenate([j_t, j_r]), np.concatenate([f_t, f_r]))
+    s_all = np.sqrt(sel**2 + np.concatenate([i_t, i_r]) ** 2)
+    s_t, s_r = s_all[:3], s_all[3:]
     fb, jb = _baseline_sigma_mm(fit, deltas)
-    s_b = float(np.fmax(fb, jb))
+    s_b = float(jb if deltas is not None and jb**2 > lim * fb**2 else fb)
+    t = fit.T_left_right[:3, 3]
+    u = t / max(float(np.linalg.norm(t)), 1e-12)
+    s_b = float(np.hypot(s_b, np.sqrt(max(float(u @ cov_i[:3, :3] @ u), 0.0)) * 1000.0))
     if deltas is not None:
         k = max(
             float(np.linalg.norm(j_t)) / max(float(np.linalg.norm(f_t)), 1e-12),
             float(np.linalg.norm(j_r)) / max(float(np.linalg.norm(f_r)), 1e-12),
         )
-        if k > SPREAD_WARNING_RATIO:
+        if np.any(use_jk) and k > SPREAD_WARNING_RATIO:
             warnings.append(
                 f"the spread over pairs is {k:.1f}x what the corner noise explains (intrinsics "
                 "error, unsynchronised or bad pairs, a bent board): the 1-sigma reported is "
@@ -299,6 +339,8 @@ def stereo_calibrate(
         leave_out_sigma_t_mm=j_t,
         leave_out_sigma_r_deg=j_r,
         leave_out_groups=groups,
+        intrinsics_sigma_t_mm=i_t,
+        intrinsics_sigma_r_deg=i_r,
         sigma_px=fit.sigma_px,
         rms_left_px=float(np.sqrt(np.mean(np.sum(rl**2, axis=1)))),
         rms_right_px=float(np.sqrt(np.mean(np.sum(rr**2, axis=1)))),

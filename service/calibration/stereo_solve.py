@@ -317,3 +317,66 @@ def jackknife(
         deltas[j] = pose_delta(fit.T_left_right, sub.T_left_right)
     d = deltas - deltas.mean(axis=0)
     return (g - 1) / g * (d.T @ d), deltas
+
+
+def _intrinsics_jacobian(camera: CameraModel, p_cam: Array) -> Array:
+    """(2N, P) d pixel / d intrinsics in ``PARAM_NAMES`` order (fx, fy, cx, cy, distortion...)
+    at camera-frame points (N, 3); rows (u0, v0, u1, v1, ...)."""
+    obj = p_cam.reshape(-1, 1, 3)
+    zero = np.zeros(3)
+    if camera.model == "fisheye":
+        _, J = cv2.fisheye.projectPoints(obj, zero, zero, camera.K, camera.dist.reshape(1, 4))
+        return np.asarray(J, dtype=np.float64)[:, :8]  # f(2), c(2), k(4), rvec, tvec, alpha
+    _, J = cv2.projectPoints(obj, zero, zero, camera.K, camera.dist)
+    return np.asarray(J, dtype=np.float64)[:, 6:]  # rvec(3), tvec(3), f(2), c(2), dist
+
+
+def intrinsics_covariance(
+    left: CameraModel,
+    right: CameraModel,
+    pairs: Sequence[PairObservation],
+    fit: StereoFit,
+    cov_left: Array | None,
+    cov_right: Array | None,
+) -> Array:
+    """(6, 6) covariance of T_left_right from the fixed intrinsics' own uncertainty.
+
+    To first order the solution moves by dx = -H^-1 J_x^T W J_theta dtheta when the intrinsics
+    move by dtheta (H = J_x^T W J_x, the fit's weighted normal matrix), so each camera's
+    (P, P) covariance (``PARAM_NAMES`` order, as ``IntrinsicsResult.covariance``) maps to
+    A C A^T. A wrong focal length or principal point moves every pair alike, which neither the
+    residuals nor a leave-out spread can show.
+    """
+    prob = _Problem(left, right, pairs)
+    H, _, _ = prob.normal_equations(fit.T_left_right, list(fit.T_left_board), fit.f_scale_px)
+    try:
+        Hinv_top = np.linalg.solve(H, np.eye(prob.n)[:, :6]).T  # (6, n) rows of H^-1
+    except np.linalg.LinAlgError:
+        return np.full((6, 6), np.inf)
+    out = np.zeros((6, 6))
+    T_rl = np.linalg.inv(fit.T_left_right)
+    for side, cam, cov in ((0, left, cov_left), (1, right, cov_right)):
+        if cov is None:
+            continue
+        C = np.asarray(cov, dtype=np.float64)
+        B = np.zeros((prob.n, C.shape[0]))  # J_x^T W J_theta
+        for i, ((ol, orr), Bd) in enumerate(zip(prob.obs, fit.T_left_board, strict=True)):
+            o, T_cb = (ol, Bd) if side == 0 else (orr, T_rl @ Bd)
+            r, Jc, Jb, _ = view_residual_jacobians(
+                cam, _EYE if side == 0 else fit.T_left_right, _EYE, "same", Bd, o, robot=False
+            )
+            w, _ = _soft_l1(r, fit.f_scale_px)
+            Jt = _intrinsics_jacobian(cam, o.obj @ T_cb[:3, :3].T + T_cb[:3, 3])
+            if Jt.shape[1] != C.shape[0]:
+                raise ValueError(
+                    f"intrinsics covariance is {C.shape[0]}x{C.shape[0]}; a {cam.model} camera "
+                    f"has {Jt.shape[1]} parameters"
+                )
+            Jtw = Jt * w[:, None]
+            b = 6 + 6 * i
+            B[b : b + 6] += Jb.T @ Jtw
+            if side == 1:
+                B[:6] += Jc.T @ Jtw
+        A = -Hinv_top @ B  # (6, P)
+        out += A @ C @ A.T
+    return out

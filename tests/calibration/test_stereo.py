@@ -19,6 +19,7 @@ from stereo_sim import RenderedPairs, render_pairs
 from service.calibration.stereo import stereo_calibrate
 from service.calibration.stereo_check import square_length_check
 from service.calibration.stereo_solve import pose_delta
+from service.errors import BadInput
 from service.geometry import invert, make_T
 from service.vision.charuco import CharucoDetection, CharucoFrames
 from service.vision.targets import CharucoSpec
@@ -159,6 +160,7 @@ def _chessboard(name: str) -> CharucoDetection:
     )
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not CHESS.is_dir(), reason=f"real data set absent: {CHESS}")
 def test_real_chessboard_pairs_and_their_leave_out_spread() -> None:
     from service.calibration.intrinsics import IntrinsicsConfig, calibrate_intrinsics
@@ -218,3 +220,38 @@ def test_few_pairs_say_the_sigma_is_formal_only(mixed: RenderedPairs) -> None:
     assert r.leave_out_groups == 0 and np.all(r.sigma_t_mm == r.formal_sigma_t_mm)
     assert any("formal one" in w for w in r.warnings)
     assert r.to_json()["sigma"]["leave_out"]["translation_mm"] == [None, None, None]
+
+
+def test_the_intrinsics_covariance_is_propagated(mixed: RenderedPairs) -> None:
+    """Intrinsics drawn from a covariance: the spread of the solutions over 16 draws against
+    the propagated 1-sigma (x1.5 either way); without a covariance that share is zero."""
+    rp = mixed
+    C = np.diag([1.0] * 4 + [0.0] * 8)  # fx, fy, cx, cy: 1 px (1-sigma), distortion exact
+    C_l, C_r = C[:9, :9], C  # pinhole (9 parameters), rational (12)
+    ref = stereo_calibrate(rp.left, rp.right, rp.pairs, rp.spec, intrinsics_cov=(C_l, C_r))
+    assert np.all(ref.intrinsics_sigma_t_mm > 0) and ref.sigma_translation_mm > float(
+        np.linalg.norm(ref.formal_sigma_t_mm)
+    )
+    rng = np.random.default_rng(5)
+    deltas = []
+    for _ in range(16):
+        cams = []
+        for cam, c in ((rp.left, C_l), (rp.right, C_r)):
+            d = rng.multivariate_normal(np.zeros(len(c)), c)
+            K = cam.K.copy()
+            K[0, 0] += d[0]
+            K[1, 1] += d[1]
+            K[0, 2] += d[2]
+            K[1, 2] += d[3]
+            cams.append(dataclasses.replace(cam, K=K))
+        r = stereo_calibrate(cams[0], cams[1], rp.pairs, rp.spec, leave_out=False)
+        deltas.append(pose_delta(ref.T_left_right, r.T_left_right))
+    a = np.array(deltas)
+    spread_t = float(np.sqrt(np.mean(np.sum(a[:, :3] ** 2, axis=1)))) * 1000
+    spread_r = float(np.degrees(np.sqrt(np.mean(np.sum(a[:, 3:] ** 2, axis=1)))))
+    pred_t = float(np.linalg.norm(ref.intrinsics_sigma_t_mm))
+    pred_r = float(np.linalg.norm(ref.intrinsics_sigma_r_deg))
+    assert 1 / 1.5 < spread_t / pred_t < 1.5, (spread_t, pred_t)
+    assert 1 / 1.5 < spread_r / pred_r < 1.5, (spread_r, pred_r)
+    with pytest.raises(BadInput, match="parameters"):
+        stereo_calibrate(rp.left, rp.right, rp.pairs, rp.spec, intrinsics_cov=(C, None))

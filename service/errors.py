@@ -5,6 +5,7 @@
     │   ├── InvalidPose                422  invalid_pose
     │   ├── InvalidConfig              422  invalid_config   (the CLI exits 2)
     │   ├── InvalidImage               422  invalid_image
+    │   │   └── ImageSizeMismatch      422  image_size_mismatch (not the camera's size)
     │   ├── UnsupportedMediaType       415  unsupported_media_type
     │   └── PayloadTooLarge            413  payload_too_large
     ├── Unauthorized                   401  unauthorized
@@ -73,6 +74,12 @@ class InvalidConfig(BadInput):
 
 class InvalidImage(BadInput):
     code = "invalid_image"
+
+
+class ImageSizeMismatch(InvalidImage):
+    """A frame whose size (from its header) is not its camera's configured size."""
+
+    code = "image_size_mismatch"
 
 
 class UnsupportedMediaType(BadInput):

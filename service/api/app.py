@@ -8,7 +8,9 @@ from service.api import errors
 from service.api.auth import Authenticator
 from service.api.context import ApiContext
 from service.api.export import ExportWatcher
+from service.api.guard import RequestGuard
 from service.api.jobs import IntrinsicsJobs
+from service.api.logs import redact_access_log
 from service.api.routes import alerts as alert_routes
 from service.api.routes import (
     calibrations,
@@ -41,6 +43,15 @@ def create_app(*, settings: Settings, db: Database) -> FastAPI:
     app.state.ctx = ApiContext(db=db, settings=settings, head_revision=head_revision())
     app.state.authenticator = Authenticator(settings.auth.tokens)
     errors.install(app)
+    # token, media type and body limit before any route reads a body; the pages' headers
+    app.add_middleware(
+        RequestGuard,
+        settings=settings,
+        routes=app.router.routes,
+        auth=app.state.authenticator,
+    )
+    redact_access_log()
+    app.router.on_startup.append(redact_access_log)  # again after uvicorn set up its loggers
     # The ingest routes first: a request is matched against the routes in order, and frames
     # arrive at hundreds a second (no path of another route overlaps theirs).
     app.include_router(frames.router)

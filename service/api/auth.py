@@ -24,6 +24,12 @@ TOKEN_COOKIE = "calwatch_token"
 _bearer = HTTPBearer(auto_error=False, description="A Calwatch token (calwatch token new)")
 
 
+def bearer_token(authorization: str) -> str:
+    """The token of an ``Authorization: Bearer <token>`` header value ('' when none)."""
+    scheme, _, value = authorization.partition(" ")
+    return value.strip() if scheme.lower() == "bearer" else ""
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class Principal:
     name: str
@@ -57,10 +63,12 @@ class Requires:
         credentials: HTTPAuthorizationCredentials | None = Depends(_bearer),
     ) -> Principal:
         presented = credentials.credentials if credentials is not None else ""
+        from_cookie = False
         if not presented and request.method in ("GET", "HEAD"):
             # a browser (status page, report pages) sends the token as a cookie; reads only,
             # so a cross-site form can never act with it
             presented = request.cookies.get(TOKEN_COOKIE, "")
+            from_cookie = bool(presented)
         if not presented:
             raise Unauthorized(
                 "this endpoint needs a token: send Authorization: Bearer <token>",
@@ -70,6 +78,12 @@ class Requires:
         who = auth.identify(presented)
         if who is None:
             raise Unauthorized("the token is not one this service knows")
+        if from_cookie and who.role != "read":
+            # the status page keeps only read tokens in a browser (pages.py)
+            raise Unauthorized(
+                f"the {TOKEN_COOKIE} cookie holds a token of role {who.role}; a browser keeps "
+                "only a read token: open /?token=<read token>"
+            )
         if ROLE_RANK[who.role] < ROLE_RANK[self.role]:
             raise Forbidden(
                 f"this endpoint needs the {self.role} role; token {who.name!r} has {who.role}",

@@ -88,8 +88,11 @@ def install(app: FastAPI) -> None:
         message = str(exc.detail) if exc.detail else code.replace("_", " ")
         if exc.status_code == 404:
             message = "no such endpoint; see /docs for the API"
+        details = getattr(exc, "details", None)  # e.g. the guard's 413 names its limit
         return JSONResponse(
-            error_body(code, message), status_code=exc.status_code, headers=exc.headers
+            error_body(code, message, _safe(details) if isinstance(details, dict) else None),
+            status_code=exc.status_code,
+            headers=exc.headers,
         )
 
     @app.exception_handler(Exception)

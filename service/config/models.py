@@ -443,7 +443,9 @@ class StatusPageConfig(_Model):
 class IngestConfig(_Model):
     """Limits and resources of frame ingest (API.md's frames endpoint) and retention.
 
-    ``max_body_bytes``: a larger request is refused (413) while it is read.
+    ``max_body_bytes``: a larger frame request is refused (413) while it is read.
+    ``max_json_body_bytes``: the same for every JSON request (robot states, imports, ...).
+    ``max_upload_bytes``: the same for an intrinsics upload (all its images together).
     ``max_image_side_px``: a wider or taller image is refused (413) before it is decoded.
     ``min_free_bytes``: the spool refuses frames (507) when less space would be left.
     ``queue_size``: frames waiting for detection before 429; ``workers``: detection threads
@@ -453,6 +455,8 @@ class IngestConfig(_Model):
     """
 
     max_body_bytes: int = Field(default=32 * 1024 * 1024, ge=1024)
+    max_json_body_bytes: int = Field(default=16 * 1024 * 1024, ge=1024)
+    max_upload_bytes: int = Field(default=512 * 1024 * 1024, ge=1024)
     max_image_side_px: int = Field(default=8192, ge=8)
     min_free_bytes: int = Field(default=64 * 1024 * 1024, ge=0)
     queue_size: int = Field(default=512, ge=1)

@@ -10,7 +10,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from service.errors import InvalidImage, PayloadTooLarge, UnsupportedMediaType
+from service.errors import ImageSizeMismatch, InvalidImage, PayloadTooLarge, UnsupportedMediaType
 from service.vision.apriltag import to_gray_u8
 
 _PNG = b"\x89PNG\r\n\x1a\n"
@@ -104,8 +104,65 @@ def check_integrity(data: bytes, head: ImageHeader) -> None:
             if data[i + 4 : i + 8] == b"IEND":
                 return
             i = end
+    _check_jpeg_segments(data)
     if not data.rstrip(b"\x00").endswith(b"\xff\xd9"):
         raise InvalidImage("the JPEG is truncated (no end-of-image marker); send the whole file")
+
+
+def _check_jpeg_segments(data: bytes) -> None:
+    """422 unless the JPEG's marker segments chain whole from its start to a start of scan."""
+    i, n = 2, len(data)
+    seen_sof = False
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            raise InvalidImage(
+                "the JPEG is corrupt (a marker segment is broken); send the file unaltered"
+            )
+        marker = data[i + 1]
+        if marker == 0xFF:  # fill byte
+            i += 1
+            continue
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+            i += 2
+            continue
+        (length,) = struct.unpack_from(">H", data, i + 2)
+        if length < 2 or i + 2 + length > n:
+            break
+        if marker in _SOF:
+            seen_sof = True
+        if marker == 0xDA:  # start of scan: entropy-coded data follows
+            if not seen_sof:
+                break
+            return
+        i += 2 + length
+    raise InvalidImage(
+        "the JPEG is truncated or corrupt (no frame and scan headers); send the whole file"
+    )
+
+
+def screen_frame(data: bytes, *, width: int, height: int, max_side_px: int) -> ImageHeader:
+    """What a frame must pass before anything else happens to it, from its bytes alone.
+
+    Its kind and size from the header (415, 422, 413 as :func:`image_header`), its size
+    against the camera's ``width`` x ``height`` (422 ``image_size_mismatch``: another stream
+    mode, or a decompression bomb, refused before a pixel is decoded), then its structure
+    (:func:`check_integrity`: a corrupt file is 422 whether or not it would be sampled out).
+    """
+    head = image_header(data, max_side_px=max_side_px)
+    if (head.width, head.height) != (width, height):
+        raise ImageSizeMismatch(
+            f"the image is {head.width}x{head.height} px but the camera is configured (and "
+            f"calibrated) at {width}x{height}; send frames in the camera's calibrated mode, "
+            "or calibrate the new mode",
+            details={
+                "width": head.width,
+                "height": head.height,
+                "expected_width": width,
+                "expected_height": height,
+            },
+        )
+    check_integrity(data, head)
+    return head
 
 
 def decode_gray(data: bytes) -> NDArray[np.uint8]:

@@ -304,7 +304,6 @@ def test_robot_states_are_validated_and_stored(daemon: Daemon, http: TestClient)
     states[1] = {
         "timestamp": T0 + 0.01,
         "T_base_ee": {"translation": [0.5, 0, 0.4], "quaternion_xyzw": [1.0, 0, 0, 0]},
-        "links": {"head": {"matrix": np.eye(4).tolist()}},
     }
     r = http.post(url, json={"states": states}, headers=R.auth("ingest"))
     assert r.status_code == 202 and r.json() == {"accepted": 10_000}, r.text

@@ -22,6 +22,7 @@ from starlette.concurrency import run_in_threadpool
 
 from service.api.auth import role
 from service.api.context import RigId
+from service.api.schemas import MAX_ROBOT_TIME_S, MIN_ROBOT_TIME_S
 from service.errors import (
     BadInput,
     CalwatchError,
@@ -185,9 +186,15 @@ def _parse_meta(raw: str | bytes) -> dict[str, Any]:
     if not isinstance(cam, str) or not cam:
         raise BadInput("meta.camera_id must be the id of one of the rig's cameras")
     ts = meta.get("timestamp")
-    if isinstance(ts, bool) or not isinstance(ts, int | float) or not math.isfinite(ts):
+    if (
+        isinstance(ts, bool)
+        or not isinstance(ts, int | float)
+        or not math.isfinite(ts)
+        or not MIN_ROBOT_TIME_S <= ts <= MAX_ROBOT_TIME_S
+    ):
         raise BadInput(
-            "meta.timestamp must be a finite number of seconds in robot time",
+            f"meta.timestamp must be a number of seconds in robot time, from "
+            f"{MIN_ROBOT_TIME_S:g} to {MAX_ROBOT_TIME_S:g}",
             details={"timestamp": str(ts)},
         )
     ep = meta.get("episode_id")
@@ -251,19 +258,33 @@ async def post_frame(request: Request, rig: RigId) -> JSONResponse:
     data = form["image"][0]
     if not data:
         raise BadInput("the image part is empty; send the encoded PNG or JPEG bytes")
-    from service.daemon.metrics import count_frame  # here: the daemon package imports the API
+    # here: the daemon package imports the API
+    from service.daemon.images import screen_frame
+    from service.daemon.metrics import count_frame
+
+    settings = request.app.state.ctx.settings
+    rig_cfg = settings.rig(rig)
+    cam_cfg = rig_cfg.camera(meta["camera_id"]) if rig_cfg is not None else None
+    frame_meta = ingest.meta(
+        meta["camera_id"], meta["timestamp"], meta["episode_id"], meta["frame_id"]
+    )
+
+    def take() -> FrameAckLike:
+        if cam_cfg is not None:  # else the pipeline answers 404 naming the cameras
+            # before the sampling decision: a corrupt or mis-sized frame is 422 either way
+            screen_frame(
+                data,
+                width=cam_cfg.width,
+                height=cam_cfg.height,
+                max_side_px=settings.ingest.max_image_side_px,
+            )
+        return ingest.accept(rig, frame_meta, data)
 
     try:
-        ack = await run_in_threadpool(
-            ingest.accept,
-            rig,
-            ingest.meta(meta["camera_id"], meta["timestamp"], meta["episode_id"], meta["frame_id"]),
-            data,
-        )
+        ack = await run_in_threadpool(take)
     except CalwatchError:
         # labels only for configured cameras: a client's made-up ids must not grow the series
-        cfg = request.app.state.ctx.settings.rig(rig)
-        if cfg is not None and cfg.camera(meta["camera_id"]) is not None:
+        if cam_cfg is not None:
             count_frame(rig, meta["camera_id"], "rejected")
         raise
     count_frame(rig, meta["camera_id"], ack.status)

@@ -1,4 +1,8 @@
-"""Robot FK ingest: ``POST /v1/rigs/{rig}/robot-states``, up to 10,000 states a request."""
+"""Robot FK ingest: ``POST /v1/rigs/{rig}/robot-states``, up to 10,000 states a request.
+
+``links`` names links the rig knows (a camera's ``link`` in the config); another name, or one
+over 64 characters or with characters a link name has not, is a 422 naming it.
+"""
 
 from __future__ import annotations
 
@@ -10,8 +14,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from service.api.auth import role
 from service.api.context import Ctx, RigId
-from service.api.schemas import EPISODE_ID_PATTERN
-from service.errors import InvalidPose, NotFound
+from service.api.schemas import EPISODE_ID_PATTERN, RobotTime
+from service.errors import BadInput, InvalidPose, NotFound
 from service.geometry import T_from_quat_xyzw
 from service.geometry.se3 import ORTHONORMAL_TOL
 
@@ -19,10 +23,14 @@ router = APIRouter(prefix="/v1/rigs/{rig}", tags=["ingest"])
 
 MAX_STATES = 10_000
 _QUAT_NORM_TOL = 1e-3
+#: A link's name as URDFs and robot states spell them (letters, digits, ``_ - . : /``).
+LINK_NAME_PATTERN = r"^[A-Za-z0-9_.:/-]{1,64}$"
+
+LinkName = Annotated[str, Field(pattern=LINK_NAME_PATTERN)]
 
 
 class _In(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 class PoseIn(_In):
@@ -40,10 +48,10 @@ class PoseIn(_In):
 
 
 class RobotStateIn(_In):
-    timestamp: float = Field(description="robot time, float seconds")
+    timestamp: RobotTime = Field(description="robot time, float seconds")
     T_base_ee: PoseIn
     episode_id: Annotated[str, Field(pattern=EPISODE_ID_PATTERN)] | None = None
-    links: Annotated[dict[str, PoseIn], Field(max_length=32)] | None = None
+    links: Annotated[dict[LinkName, PoseIn], Field(max_length=32)] | None = None
 
 
 class RobotStatesIn(_In):
@@ -85,10 +93,19 @@ def _matrices(poses: list[PoseIn], where: str) -> np.ndarray[Any, np.dtype[np.fl
 def post_robot_states(ctx: Ctx, rig: RigId, body: RobotStatesIn) -> dict[str, Any]:
     """Robot FK poses (``T_base_ee``, optional ``links``) in robot time; up to 10,000."""
     T = _matrices([s.T_base_ee for s in body.states], "states.T_base_ee")
+    cfg = ctx.settings.rig(rig)
+    known = cfg.links if cfg is not None else None  # None: not configured here, 404 below
     links: list[dict[str, Any] | None] = []
     for i, s in enumerate(body.states):
         if s.links:
             names = list(s.links)
+            unknown = sorted(set(names) - known) if known is not None else []
+            if unknown and known is not None:
+                raise BadInput(
+                    f"states[{i}].links: rig {rig!r} has no link {unknown[0]!r}; its links (a "
+                    f"camera's link in the config): {', '.join(sorted(known)) or 'none'}",
+                    details={"index": i, "unknown": unknown, "links": sorted(known)},
+                )
             L = _matrices([s.links[n] for n in names], f"states[{i}].links")
             links.append({n: {"matrix": L[k].tolist()} for k, n in enumerate(names)})
         else:

@@ -121,7 +121,7 @@ def whole_frame_found(detection: dict[str, Any] | None = None) -> tuple[int, int
     for jpg, refs in photos():
         gray = decode_gray(jpg.read_bytes())
         h, w = gray.shape
-        cfg = detection_settings(rig(detection, w, h), CAMERA_ID).attempts(None)[0]
+        cfg = detection_settings(rig(detection, w, h), CAMERA_ID).whole_frame([None])
         got = detect_corners(gray, cfg)
         for tag_id, ref in refs:
             total += 1

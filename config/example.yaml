@@ -66,10 +66,10 @@ rigs:
     # its expected size in pixels (its reference pose projected through the calibration):
     # decimate 2 (then 1 if its region gives nothing) for tags of 24 px and more on their
     # shortest side, 1 below; refine_edges on when decimating, off at 1. min_tag_px is the
-    # smallest tag a search must find where no tag's expected size is known (no reference or
-    # nominal pose, a wrist frame without a robot state near it); under 24 it makes those
-    # whole-frame searches about 4.5x slower. A camera's own `detection:` overrides the keys it
-    # gives, e.g. `- id: side ... detection: {min_tag_px: 16}`.
+    # smallest tag a whole-frame search is set up for (a tag missing from its region, or with no
+    # expected size: no reference or nominal pose, a wrist frame without a robot state near it);
+    # under 24 those searches run at decimate 1, about 4.5x slower. A camera's own `detection:`
+    # overrides the keys it gives, e.g. `- id: side ... detection: {min_tag_px: 16}`.
     detection: {decimate: auto, refine_edges: auto, min_tag_px: 24}
 
     thresholds: {fixed_tag_drift_mm: 2.0, wrist_discrepancy_mm: 3.0, wrist_window_episodes: 10,

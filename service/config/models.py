@@ -69,9 +69,10 @@ class DetectionConfig(_Model):
     2 then 1 for tags of 24 px or more, 1 for smaller ones) or a number from 1 (finds the
     smallest tags) to 8. ``refine_edges``: AprilTag's own edge refinement, ``auto`` (on when
     decimating, off at 1, where it loses small tags on real photos) or true/false.
-    ``min_tag_px``: the shortest side (px) a search must find where no tag's expected size is
-    known (a wrist camera's frame without a robot state near it, a tag with no reference or
-    nominal pose); under 24 px it makes those whole-frame searches about 4.5x slower.
+    ``min_tag_px``: the smallest shortest side (px) a whole-frame search is set up for (one for
+    a tag missing from its region, or with no expected size: a wrist camera's frame without a
+    robot state near it, a tag with no reference or nominal pose); under 24 px those searches
+    run at decimation 1, about 4.5x slower.
     """
 
     decimate: float | Literal["auto"] = "auto"

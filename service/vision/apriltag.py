@@ -324,6 +324,15 @@ def _attempts(
     return (cfg,) if isinstance(cfg, DetectorConfig) else cfg.attempts(side_px)
 
 
+def _whole_frame(
+    cfg: DetectorConfig | DetectionSettings, sides_px: list[float | None]
+) -> DetectorConfig:
+    """The settings of a whole-frame search for tags expected at ``sides_px`` (None: unknown)."""
+    if isinstance(cfg, DetectorConfig):
+        return cfg
+    return cfg.whole_frame(sides_px)
+
+
 def detect_tags(
     image: NDArray[np.generic],
     camera: CameraModel,
@@ -340,8 +349,9 @@ def detect_tags(
     ``expected_px``, else every id).
     ``cfg``: one :class:`DetectorConfig` for everything, or a camera's
     :class:`DetectionSettings`, which gives each tag the settings for its expected shortest
-    side (and a whole-frame search those of the smallest tag it looks for, ``min_tag_px``
-    for a tag with no expected place). Default: ``DetectorConfig()``.
+    side (and a whole-frame search those of the smallest tag it looks for, but not smaller
+    than ``min_tag_px``, which also stands for a tag with no expected place). Default:
+    ``DetectorConfig()``.
     ``expected_px``: per tag id, its expected (4, 2) corners (from a reference pose projected
     through the camera); those tags are searched in padded crops first (with each of the
     tag's settings in turn until one finds it), and the whole frame is searched only if one
@@ -395,11 +405,10 @@ def detect_tags(
     }
     lost = [k for k in in_view if k not in found]
     if not expected or unplaced or lost:
-        # the finest settings any tag looked for needs; one with no expected size: min_tag_px's
         sides: list[float | None] = [side_px[k] for k in lost]
         if unplaced or not expected:
             sides.append(None)
-        whole = min((_attempts(cfg, s)[0] for s in sides), key=lambda c: c.quad_decimate)
+        whole = _whole_frame(cfg, sides)
         by_id: dict[int, list[TagCorners]] = {}
         for t in detect_corners(gray, whole):
             if wanted(t) and t.tag_id not in found:

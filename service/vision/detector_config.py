@@ -38,7 +38,7 @@ from service.vision.targets import APRILTAG_FAMILIES
 #: A tag expected at least this many pixels on its shortest side is decoded at decimation 2
 #: first (then 1 if its region gives nothing); a smaller one at decimation 1 only.
 DECIMATE_2_MIN_SIDE_PX = 24.0
-#: The shortest side assumed, by default, for a search where no tag's expected size is known.
+#: By default, the smallest tag a whole-frame search is set up to find.
 DEFAULT_MIN_TAG_PX = DECIMATE_2_MIN_SIDE_PX
 
 
@@ -93,9 +93,11 @@ class DetectionSettings:
 
     ``decimate``: AprilTag's quad decimation, or None to choose per tag (see the module).
     ``refine_edges``: AprilTag's edge refinement, or None for on when decimating, off at 1.
-    ``min_tag_px``: the shortest side (px) a search must find where no tag's expected size is
-    known (a wrist camera's frame with no robot state near it, an ee tag without FK, tags with
-    neither reference nor nominal pose). ``base``: every other detector setting (family,
+    ``min_tag_px``: the shortest side (px) a whole-frame search must find: the size assumed
+    where no tag's expected size is known (a wrist camera's frame with no robot state near it,
+    an ee tag without FK, tags with neither reference nor nominal pose), and the floor of the
+    sizes a search for tags missing from their regions is set for (at decimation 1, a 720p
+    whole-frame search costs about 4.5x one at 2, every frame a tag stays hidden). ``base``: every other detector setting (family,
     region padding, decoding limits); its decimation and edge refinement are not used.
     """
 
@@ -124,6 +126,16 @@ class DetectionSettings:
         else:
             decimations = (1.0,)
         return tuple(self._at(d) for d in decimations)
+
+    def whole_frame(self, sides_px: list[float | None]) -> DetectorConfig:
+        """The settings of a whole-frame search for tags expected at ``sides_px`` (None: no
+        expected size): the finest any of them needs, but none finer than a ``min_tag_px``
+        tag's, so that a tag hidden every frame costs a bounded search."""
+        sides = [
+            self.min_tag_px if s is None or not math.isfinite(s) else max(s, self.min_tag_px)
+            for s in sides_px
+        ] or [self.min_tag_px]
+        return min((self.attempts(s)[0] for s in sides), key=lambda c: c.quad_decimate)
 
     def _at(self, decimate: float) -> DetectorConfig:
         edges = self.refine_edges if self.refine_edges is not None else decimate > 1.0

@@ -16,9 +16,14 @@ from service.vision.apriltag import (
     DetectorConfig,
     detect_tags,
 )
-from service.vision.detector_config import DECIMATE_2_MIN_SIDE_PX, shortest_side_px
+from service.vision.detector_config import (
+    DECIMATE_2_MIN_SIDE_PX,
+    DEFAULT_MIN_TAG_PX,
+    shortest_side_px,
+)
 
 N = 12  # frames per size
+W_HALF = small_tags.W / 2
 Frame = small_tags.Frame
 
 
@@ -81,6 +86,34 @@ def test_tags_over_24_px_get_the_fast_settings_and_the_same_corners(
         np.testing.assert_array_equal(a, f)
 
 
+def test_a_small_tag_away_from_its_region_needs_a_small_min_tag_px(
+    frames: dict[float, list[Frame]],
+) -> None:
+    """Expected 150 px from where it is: only the whole-frame search can find it."""
+    cam = small_tags.camera()
+    found: dict[float, int] = {}
+    for min_px in (DEFAULT_MIN_TAG_PX, 12.0):
+        settings = DetectionSettings(min_tag_px=min_px)
+        n = 0
+        for img, truth, expected in frames[20.0]:
+            moved = expected + np.array([150.0 if expected[:, 0].mean() < W_HALF else -150.0, 0])
+            dets = detect_tags(
+                img,
+                cam,
+                size_m=small_tags.SIZE_M,
+                cfg=settings,
+                expected_px={small_tags.TAG_ID: moved},
+            )
+            n += any(
+                not d.from_roi and np.max(np.linalg.norm(d.corners_px - truth, axis=1)) < 2.0
+                for d in dets
+            )
+        found[min_px] = n
+    # measured: 9 and 12 of 12 (decimation 2, as before, against 1)
+    assert found[DEFAULT_MIN_TAG_PX] <= 0.8 * N
+    assert found[12.0] == N
+
+
 def test_settings_follow_the_expected_size_and_the_fixed_keys() -> None:
     auto = DetectionSettings()
     assert [(c.quad_decimate, c.refine_edges) for c in auto.attempts(40.0)] == [
@@ -92,6 +125,11 @@ def test_settings_follow_the_expected_size_and_the_fixed_keys() -> None:
     ]
     assert auto.attempts(None) == auto.attempts(auto.min_tag_px)
     assert DetectionSettings(min_tag_px=12.0).attempts(None)[0].quad_decimate == 1.0
+    # a whole-frame search is set for its smallest tag, but none smaller than min_tag_px
+    assert auto.whole_frame([40.0, None]) == DetectorConfig()
+    assert auto.whole_frame([12.0]) == DetectorConfig()
+    assert DetectionSettings(min_tag_px=12.0).whole_frame([40.0, 14.0]).quad_decimate == 1.0
+    assert DetectionSettings(min_tag_px=12.0).whole_frame([40.0]) == DetectorConfig()
     fixed = DetectionSettings(decimate=2.0, refine_edges=False)
     assert [(c.quad_decimate, c.refine_edges) for c in fixed.attempts(10.0)] == [(2.0, False)]
     assert auto.attempts(40.0)[0] == DetectorConfig()

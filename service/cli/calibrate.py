@@ -44,7 +44,7 @@ _INPUTS_HELP = (
 _FRACTION_HELP = "Frames showing fewer than this fraction of the board's corners are dropped."
 _INVERTED_HELP = "The board is printed white on black: invert each image before detection."
 _TOPIC_HELP = "Image topic of a bag or MCAP file (sensor_msgs/Image or CompressedImage)."
-_EVERY_HELP = "Of a video or bag, read every N-th frame."
+_EVERY_HELP = "Read every N-th frame (of each video, bag or image list)."
 _FPS_HELP = "Of a video or bag, read F frames per second."
 
 
@@ -211,7 +211,7 @@ def _detect_sources(
     for s in sources:
         if topic is not None and s.kind != "bag":
             fail(f"--topic is for bags and MCAP files; {s.label} is not one")
-        total = count_hint(s)
+        total = count_hint(s, sampling)
         label = f"detecting board ({s.label})" if len(sources) > 1 else "detecting board"
         out.extend(
             _detect_frames(
@@ -302,7 +302,7 @@ def intrinsics(
     serial: str = typer.Option("", "--serial", help="Camera serial number."),
     model: str = typer.Option("pinhole", "--model", help="pinhole (5), rational (8), fisheye (4)."),
     out: Path = typer.Option(..., "--out", help="Where to write the calibration."),
-    fmt: str = typer.Option("calwatch", "--format", help="Camera file format written."),
+    fmt: str = typer.Option("calwatch", "--format", help="calwatch, ros, opencv, kalibr or mrcal."),
     report: Path | None = typer.Option(None, "--report", help="Also write an HTML report."),
     topic: str | None = typer.Option(None, "--topic", help=_TOPIC_HELP),
     every: int = typer.Option(1, "--every", help=_EVERY_HELP),
@@ -639,7 +639,7 @@ def _stereo_streams(
                 spec,
                 inverted,
                 f"detecting board ({side})",
-                count_hint(src),
+                count_hint(src, sampling),
             )
         )
     left, right = sides

@@ -2,7 +2,7 @@
 
 A source is one command-line argument: an image file, a directory of images (sorted by name), a
 glob (quoted, so the shell leaves it: ``'caps/*.png'``), a video file (read with
-``cv2.VideoCapture``; ``every`` or ``fps`` thin it), a ROS 1 ``.bag``, a ROS 2 bag (its directory,
+``cv2.VideoCapture``; ``every`` or ``fps`` thin it, and ``every`` an image list too), a ROS 1 ``.bag``, a ROS 2 bag (its directory,
 or its ``.db3``/``.mcap`` file) or a bare MCAP file (read with ``rosbags``; ``sensor_msgs/Image``
 and ``sensor_msgs/CompressedImage``, one topic per source). Every frame carries a name (the file
 name; ``video.mp4#120`` for frame 120; ``/topic@<stamp>`` for a bag message) and its time in
@@ -332,7 +332,11 @@ def source_frames(
     if src.kind == "images":
         if topic is not None:
             raise BadCalibrationInput(f"--topic is for bags and MCAP files; {src.label} is neither")
-        for f in src.files:
+        if sampling.fps is not None:
+            raise BadCalibrationInput(
+                f"--fps is for videos and bags; {src.label} is images (use --every N)"
+            )
+        for f in src.files[:: sampling.every]:
             yield Frame(name=f.name, image=read_image_file(f), timestamp_s=None, path=f)
     elif src.kind == "video":
         if topic is not None:
@@ -342,9 +346,10 @@ def source_frames(
         yield from _bag_frames(src.path, topic, sampling)
 
 
-def count_hint(src: Source) -> int | None:
-    """How many frames a source gives, when that is known without reading it."""
-    return len(src.files) if src.kind == "images" else None
+def count_hint(src: Source, sampling: Sampling | None = None) -> int | None:
+    """How many frames an image source gives (None for a video or a bag: not known unread)."""
+    every = sampling.every if sampling is not None else 1
+    return len(src.files[::every]) if src.kind == "images" else None
 
 
 # --- stereo pairing -----------------------------------------------------------------------------

@@ -133,6 +133,11 @@ def test_directory_and_glob_give_the_same_views(views: Views, files: dict[str, P
     _check_camera(out, views, 10, res)
     res2, out2 = _intrinsics(files, str(files["imgs"] / "v0[0-5].png"))
     _check_camera(out2, views, 6, res2)
+    res2, out2 = _intrinsics(files, str(files["imgs"]), extra=("--every", "2"))
+    _check_camera(out2, views, 5, res2)
+    assert "v08.png" in res2.stdout and "v09.png" not in res2.stdout
+    res2, _ = _intrinsics(files, str(files["imgs"]), extra=("--fps", "2"))
+    assert "--fps is for videos and bags" in _one_line_error(res2)
     res3, _ = _intrinsics(files, str(files["dir"] / "nothing*.png"))
     assert "no file matches" in _one_line_error(res3)
     res4, _ = _intrinsics(files, str(files["dir"] / "missing.png"))
@@ -531,6 +536,22 @@ def test_stereo_from_two_videos(stereo_rig: dict[str, Any]) -> None:
     assert np.linalg.norm(T[:3, 3] - stereo_rig["T_lr"][:3, 3]) < 0.5e-3
     res, _ = _stereo(stereo_rig, str(d / "l.avi"))
     assert "two streams" in _one_line_error(res)
+
+
+def test_stereo_from_two_directories_paired_in_order(stereo_rig: dict[str, Any]) -> None:
+    v, rights = stereo_rig["views"], stereo_rig["rights"]
+    d = stereo_rig["dir"]
+    for side, ims in (("L", v.images), ("R", rights)):
+        (d / side).mkdir(exist_ok=True)
+        for i, im in enumerate(ims):
+            cv2.imwrite(str(d / side / f"{side}{i}.png"), im)
+    res, out = _stereo(stereo_rig, str(d / "L"), str(d / "R"))
+    assert res.exit_code == 0, res.stderr
+    T = np.array(yaml.safe_load(out.read_text())["T_left_right"]["matrix"])
+    assert np.linalg.norm(T[:3, 3] - stereo_rig["T_lr"][:3, 3]) < 0.5e-3
+    (d / "R" / "R5.png").unlink()  # image lists of different lengths cannot be paired
+    res, _ = _stereo(stereo_rig, str(d / "L"), str(d / "R"))
+    assert "paired in order" in _one_line_error(res)
 
 
 def test_every_stereo_warning_is_printed(stereo_rig: dict[str, Any]) -> None:

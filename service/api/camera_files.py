@@ -30,10 +30,12 @@ from service.calibration.formats import (
     InvalidCalibrationFile,
     dump_camera,
     dump_cameras,
+    load_camera_file,
     load_camera_files,
 )
 from service.calibration.formats._parse import parse
 from service.calibration.formats.calwatch import pose_matrix
+from service.calibration.formats.mrcal import is_cameramodel
 from service.calibration.model import CameraCalibration
 from service.calibration.resize import Crop, adjust, parse_crop
 from service.errors import BadInput, CalwatchError, NotFound
@@ -178,16 +180,27 @@ def _from_version(obj: dict[str, Any], pending: list[str]) -> dict[str, Any]:
     return out
 
 
-def _from_text(text: str, pending: list[str]) -> dict[str, Any]:
+def _from_text(text: str, pending: list[str], camera: str | None) -> dict[str, Any]:
     _, raw = parse(text)
     if isinstance(raw.get("cameras"), list):
         return _from_version(dict(raw), pending)
-    return {"cameras": [_camera_in(c, pending) for c in load_camera_files(text)]}
+    found = (
+        load_camera_files(text) if camera is None else [load_camera_file(text, camera_id=camera)]
+    )
+    cams = [_camera_in(c, pending) for c in found]
+    if is_cameramodel(raw) and "calwatch" not in raw:
+        # mrcal's own file names no reference frame: the pose is in the configured parent
+        for c in cams:
+            c.pop("parent", None)
+    return {"cameras": cams}
 
 
-def import_body(raw: bytes, content_type: str) -> tuple[bytes | None, list[str]]:
+def import_body(
+    raw: bytes, content_type: str, camera: str | None = None
+) -> tuple[bytes | None, list[str]]:
     """The import JSON for ``raw`` (None: leave the body to FastAPI) and the cameras whose
-    mounting comes from the active version."""
+    mounting comes from the active version. ``camera`` names a one-camera file's camera (an
+    mrcal file names none) or picks one camera of a camchain."""
     pending: list[str] = []
     ctype = content_type.split(";")[0].strip().lower()
     if not raw.strip():
@@ -206,7 +219,7 @@ def import_body(raw: bytes, content_type: str) -> tuple[bytes | None, list[str]]
         elif any(str(k).startswith("calibration/") for k in obj) or "opencv-matrix" in str(
             raw[:100_000]
         ):
-            out = _from_text(raw.decode("utf-8"), pending)
+            out = _from_text(raw.decode("utf-8"), pending, camera)
         else:
             return None, pending
         return json.dumps(out).encode(), pending
@@ -216,7 +229,7 @@ def import_body(raw: bytes, content_type: str) -> tuple[bytes | None, list[str]]
         raise InvalidCalibrationFile(
             "a camera file must be UTF-8 text (YAML, JSON, XML or an mrcal .cameramodel)"
         ) from None
-    return json.dumps(_from_text(text, pending)).encode(), pending
+    return json.dumps(_from_text(text, pending, camera)).encode(), pending
 
 
 def _is_admin(request: Request) -> bool:
@@ -240,7 +253,11 @@ class ImportRoute(APIRoute):
                 return await handler(request)  # its auth dependency answers 401 / 403 first
             raw = await request.body()
             try:
-                new, pending = import_body(raw, request.headers.get("content-type", ""))
+                new, pending = import_body(
+                    raw,
+                    request.headers.get("content-type", ""),
+                    request.query_params.get("camera"),
+                )
             except CalwatchError as e:
                 request.scope[FILE_ERROR] = e
                 new, pending = b'{"cameras": []}', []

@@ -189,3 +189,33 @@ def test_a_file_without_mounting_needs_an_active_version(client: TestClient) -> 
     )
     assert r.status_code == 422
     assert "gives no mounting" in r.json()["error"]["message"]
+
+
+def test_a_model_from_mrcal_itself_takes_the_configured_parent(
+    client: TestClient, active: dict[str, Any]
+) -> None:
+    """mrcal's own files name neither the camera nor the reference frame: ``?camera=`` names
+    the camera and the pose is read in its configured parent (the wrist's: ee)."""
+    from service.geometry import T_from_rvec_tvec, invert
+
+    rt = [0.01, -0.2, 0.03, 0.01, 0.06, 0.035]
+    text = f"""# written by mrcal-calibrate-cameras
+{{
+    'lensmodel':  'LENSMODEL_OPENCV5',
+    'intrinsics': [ 674.5, 674.25, 639.5, 359.5, -0.1, 0.02, 0.001, -0.002, 0.0,],
+    'extrinsics': [ {", ".join(map(str, rt))},],
+    'imagersize': [ 1280, 720,],
+}}
+"""
+    headers = {**auth("admin"), "Content-Type": "text/plain"}
+    r = client.post(f"{R}/calibrations", content=text.encode(), headers=headers)
+    assert r.status_code == 422 and "camera id" in r.json()["error"]["message"]
+    r = client.post(
+        f"{R}/calibrations", params={"camera": "wrist"}, content=text.encode(), headers=headers
+    )
+    assert r.status_code == 201, r.text
+    (cam,) = r.json()["cameras"]
+    assert cam["camera_id"] == "wrist" and cam["parent"] == "ee" and cam["model"] == "pinhole"
+    assert cam["dist"] == [-0.1, 0.02, 0.001, -0.002, 0.0]
+    T_cam_ee = T_from_rvec_tvec(rt[:3], rt[3:])
+    np.testing.assert_allclose(cam["T_parent_camera"]["matrix"], invert(T_cam_ee), atol=1e-12)

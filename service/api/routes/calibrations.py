@@ -22,7 +22,13 @@ from service.api.camera_files import (
 from service.api.context import Ctx, RigId
 from service.api.render import version_json
 from service.api.schemas import CalibrationImport, CameraCalibrationIn, TagReferenceIn
-from service.calibration.model import PARENT_BASE, PARENT_EE, CameraCalibration, TagReference
+from service.calibration.model import (
+    ID_PATTERN,
+    PARENT_BASE,
+    PARENT_EE,
+    CameraCalibration,
+    TagReference,
+)
 from service.errors import BadInput, NotFound
 from service.storage import RigRecord
 from service.vision.camera import CameraModel
@@ -129,6 +135,14 @@ def import_version(
     body: CalibrationImport,
     request: Request,
     activate: bool = False,
+    camera: Annotated[
+        str | None,
+        Query(
+            pattern=ID_PATTERN.pattern,
+            description="a file body's camera: names it (an mrcal file names none) or picks "
+            "one camera of a camchain",
+        ),
+    ] = None,
 ) -> dict[str, Any]:
     """Import a version as a candidate (``?activate=true`` activates it in the same step).
 

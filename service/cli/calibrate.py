@@ -442,7 +442,7 @@ def handeye(
         None,
         help="Optional: the video, bag or images POSES refers to by frame name or timestamp "
         "(without them, POSES names image files).",
-        metavar="[INPUTS]...",
+        metavar="INPUTS",
     ),
     board: Path = typer.Option(..., "--board", help="BOARD.yaml: the rig config's board keys."),
     intrinsics_file: Path = typer.Option(..., "--intrinsics", help="CAM file, any format."),
@@ -673,7 +673,7 @@ def stereo(
         None,
         help="Instead of --pairs: two streams, left then right (videos, bags, directories, "
         "quoted globs), or one bag with two --topic; paired by timestamp.",
-        metavar="[INPUTS]...",
+        metavar="INPUTS",
     ),
     board: Path = typer.Option(..., "--board", help="BOARD.yaml: the rig config's board keys."),
     left: Path = typer.Option(..., "--left", help="Left camera CAM file, any format."),

@@ -296,7 +296,7 @@ def _echo_warnings(doc: Any) -> None:
 
 @app.command("intrinsics")
 def intrinsics(
-    inputs: list[str] = typer.Argument(..., help=_INPUTS_HELP, metavar="INPUTS..."),
+    inputs: list[str] = typer.Argument(..., help=_INPUTS_HELP, metavar="INPUTS"),
     board: Path = typer.Option(..., "--board", help="BOARD.yaml: the rig config's board keys."),
     camera_id: str = typer.Option(..., "--camera-id", help="Id of the camera calibrated."),
     serial: str = typer.Option("", "--serial", help="Camera serial number."),

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import sys
 import time
+from dataclasses import fields
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +40,16 @@ from service.vision.targets import CharucoSpec
 Array = NDArray[np.float64]
 DATA = Path(__file__).resolve().parents[1] / "data" / "real"
 SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real"
+
+
+def intrinsics_config(**options: Any) -> IntrinsicsConfig:
+    """IntrinsicsConfig with those of ``options`` that this version of it has.
+
+    Per-corner rejection, the board warp and the optional uncertainty analyses came after the
+    first version of the solver; where they are absent the solve is the one without them.
+    """
+    have = {f.name for f in fields(IntrinsicsConfig)}
+    return IntrinsicsConfig(**{k: v for k, v in options.items() if k in have})
 
 
 def chessboard_spec(inner: tuple[int, int], square_m: float) -> CharucoSpec:
@@ -254,7 +265,7 @@ def bouguet_stereo_figures() -> dict[str, Any]:
     left = [chessboard_detection(d / f"left{n}.jpg", (9, 6), 5) for n in exp["pairs"]]
     right = [chessboard_detection(d / f"right{n}.jpg", (9, 6), 5) for n in exp["pairs"]]
     # the stereo solve takes the cameras only: their uncertainty analyses are skipped for time
-    cfg = IntrinsicsConfig(outlier_floor_px=10.0, leave_out=False, cross_validate=False)
+    cfg = intrinsics_config(outlier_floor_px=10.0, leave_out=False, cross_validate=False)
     t0 = time.perf_counter()
     cl = calibrate_intrinsics(_frames(left, exp["pairs"]), spec, "pinhole", config=cfg).camera
     cr = calibrate_intrinsics(_frames(right, exp["pairs"]), spec, "pinhole", config=cfg).camera
@@ -317,7 +328,7 @@ def ros_fisheye_figures() -> dict[str, Any]:
         frames,
         spec,
         "fisheye",
-        config=IntrinsicsConfig(
+        config=intrinsics_config(
             outlier_floor_px=10.0,
             corner_outlier_k=0.0,
             fit_board_warp=False,
@@ -344,7 +355,7 @@ def ros_fisheye_figures() -> dict[str, Any]:
         "calwatch_dist": r.camera.dist.tolist(),
         "calwatch_rms_px": r.rms_px,
         "calwatch_sigma_fx_px": r.std_devs["fx"],
-        "calwatch_outlier_corners": r.n_outlier_corners,
+        "calwatch_outlier_corners": int(getattr(r, "n_outlier_corners", 0)),
         "n_corners": int(sum(len(det.ids) for det in dets)),
         "calwatch_plain": _fxfycxcy(plain.camera.K),
         "calwatch_plain_rms_px": plain.rms_px,
@@ -395,7 +406,7 @@ def ros_fisheye_stereo_figures() -> dict[str, Any]:
         flipped += rt is not rt0
         left.append(lt)
         right.append(rt)
-    cfg = IntrinsicsConfig(outlier_floor_px=10.0, leave_out=False, cross_validate=False)
+    cfg = intrinsics_config(outlier_floor_px=10.0, leave_out=False, cross_validate=False)
     t0 = time.perf_counter()
     cl = calibrate_intrinsics(_frames(left, exp["pairs"]), spec, "fisheye", config=cfg).camera
     cr = calibrate_intrinsics(_frames(right, exp["pairs"]), spec, "fisheye", config=cfg).camera

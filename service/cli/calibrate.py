@@ -183,11 +183,15 @@ def _detect_frames(
     frames: Iterable[Frame], spec: CharucoSpec, inverted: bool, label: str, total: int | None
 ) -> list[Seen]:
     """Detect the board in every frame (read lazily); keep detections, not images."""
-    from service.vision.charuco import detect_charuco, looks_inverted
+    from service.vision.charuco import detect_charuco
 
     def one(f: Frame) -> Seen:
         det = detect_charuco(f.image, spec, inverted=inverted)
-        hint = det.n_markers == 0 and looks_inverted(f.image, spec, inverted=inverted)
+        # no marker as read: does the opposite reading show the board? (looks_inverted's test,
+        # without detecting the same reading twice)
+        hint = det.n_markers == 0 and (
+            detect_charuco(f.image, spec, inverted=not inverted).n_markers > 0
+        )
         return Seen(
             name=f.name, timestamp_s=f.timestamp_s, path=f.path, det=det, inverted_hint=hint
         )

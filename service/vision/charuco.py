@@ -148,8 +148,8 @@ def detect_charuco(
 def looks_inverted(
     image: NDArray[np.generic], spec: CharucoSpec, *, inverted: bool = False
 ) -> bool:
-    """True when ``image`` read as ``inverted`` says shows no marker of the board but the
-    opposite reading does (a colour-inverted print read as a normal one, or the reverse)."""
+    """True when ``image``, read with ``inverted`` as given, shows no marker of the board but
+    the opposite reading does (a colour-inverted print read as a normal one, or the reverse)."""
     if detect_charuco(image, spec, inverted=inverted).n_markers > 0:
         return False
     return detect_charuco(image, spec, inverted=not inverted).n_markers > 0

@@ -229,6 +229,15 @@ def check_motion(T_base_ee: Sequence[Array]) -> None:
         )
 
 
+def solve_possible(T_base_ee: Sequence[Array]) -> bool:
+    """Whether ``check_motion`` accepts these poses."""
+    try:
+        check_motion(T_base_ee)
+    except DegenerateHandEye:
+        return False
+    return True
+
+
 def _average_T(Ts: Sequence[Array]) -> Array:
     R = average_rotations(np.stack([T[:3, :3] for T in Ts]))
     t = np.mean(np.stack([T[:3, 3] for T in Ts]), axis=0)
@@ -416,7 +425,7 @@ def calibrate_handeye(
             if resolve_leave_out:
                 cov_lko, lko = jackknife(len(Ts), k, solve, [X1, Z1])
             else:
-                c, lko = lin.leave_k_out(k)
+                c, lko = lin.leave_k_out(k, lambda kept: solve_possible([Ts[i] for i in kept]))
                 cov_lko = [c[:6, :6], c[6:, 6:]]
         except ValueError:
             cov_lko, lko = None, None

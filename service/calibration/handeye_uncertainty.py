@@ -226,12 +226,15 @@ class Linearisation:
             return inf, inf
         return A @ self.meat_px @ A, A @ self.meat_fk @ A
 
-    def leave_k_out(self, k: int) -> tuple[Array, LeaveKOut]:
+    def leave_k_out(
+        self, k: int, usable: Callable[[list[int]], bool] | None = None
+    ) -> tuple[Array, LeaveKOut]:
         """(P, P) delete-a-group jackknife covariance of one Gauss-Newton step per group.
 
         Without group g the solution moves by ``-(H - H_g)^-1 (sum_i s_i - s_g)`` to first
         order (the one-step jackknife): every group's leverage counts, no re-solve. Groups
-        whose remaining views cannot determine the parameters are skipped.
+        whose remaining views cannot determine the parameters (``usable(kept)`` False, or a
+        singular normal matrix) are skipped.
         """
         n = self.scores.shape[0]
         g = max(n // k, 1)
@@ -240,6 +243,8 @@ class Linearisation:
         deltas = []
         for j in range(g):
             out = np.arange(n) % g == j
+            if usable is not None and not usable([i for i in range(n) if not out[i]]):
+                continue
             Hk = H - self.H_views[out].sum(axis=0)
             if np.linalg.cond(Hk) > 1e12:
                 continue

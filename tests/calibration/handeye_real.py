@@ -46,6 +46,13 @@ class HandEyeSet:
     published_what: str
 
 
+def _imread(path: Path) -> NDArray[np.uint8]:
+    img = cv2.imread(str(path))
+    if img is None:
+        raise ValueError(f"{path}: not an image")
+    return np.asarray(img, dtype=np.uint8)
+
+
 def _pinhole(c: dict[str, float]) -> CameraModel:
     return CameraModel(
         model="pinhole",
@@ -73,7 +80,7 @@ def industrial() -> HandEyeSet:
     Ts, dets = [], []
     for e in yaml.safe_load((d / "cal_data.yaml").read_text())["data"]:
         p = yaml.safe_load((d / e["pose"]).read_text())
-        det = detect_charuco(cv2.imread(str(d / e["image"])), spec)
+        det = detect_charuco(_imread(d / e["image"]), spec)
         if drop_reason(det, spec, 0.5) is None:
             Ts.append(
                 T_from_quat_xyzw([p["x"], p["y"], p["z"]], [p["qx"], p["qy"], p["qz"], p["qw"]])
@@ -130,7 +137,7 @@ def visp_eye_to_hand() -> HandEyeSet:
     cam = _pinhole(exp["camera"])
     dets = []
     for i in range(1, 9):
-        tags = detect_tags(cv2.imread(str(d / f"franka_image-{i}.png")), cam, size_m=size)
+        tags = detect_tags(_imread(d / f"franka_image-{i}.png"), cam, size_m=size)
         tag = next(t for t in tags if t.tag_id == exp["tag"]["id"])
         dets.append(
             CharucoDetection(

@@ -2,14 +2,10 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
-import cv2
 import numpy as np
 import pytest
-import yaml
 from calib_sim import SPEC, render_setup
+from handeye_real import MOVEIT_PUBLISHED_T, SHARED, industrial, moveit_pose_pairs
 
 from service.calibration.handeye import (
     HAND_EYE_METHODS,
@@ -18,12 +14,9 @@ from service.calibration.handeye import (
     closed_form,
 )
 from service.errors import BadInput
-from service.geometry import T_from_quat_xyzw, invert, rotation_angle_rad
-from service.vision.camera import CameraModel
-from service.vision.charuco import board_pose, detect_charuco, drop_reason
-from service.vision.targets import CharucoSpec
+from service.geometry import invert, rotation_angle_rad
+from service.vision.charuco import board_pose
 
-REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real"
 SEEDS = range(8)  # the bench runs all 50
 
 
@@ -81,11 +74,11 @@ def test_robot_pose_noise_is_modelled() -> None:
 
 
 def test_moveit_pose_samples_give_the_published_camera_pose() -> None:
-    d = REAL / "moveit_calibration_handeye"
-    samples = json.loads((d / "pose_samples.json").read_text())
-    T_base_ee = [np.array(s[0]) for s in samples]
-    T_cam_board = [np.array(s[1]) for s in samples]
-    exp = np.array([0.659, -0.249, 0.830])
+    pairs = moveit_pose_pairs()
+    if pairs is None:
+        pytest.skip(f"the shared MoveIt pose samples ({SHARED}) are not on this machine")
+    T_base_ee, T_cam_board = pairs
+    exp = MOVEIT_PUBLISHED_T
     for m in ("tsai", "park", "daniilidis"):
         X, _ = closed_form(m, T_base_ee, T_cam_board)  # eye-to-hand: M_i = T_base_ee
         t = X[:3, 3]
@@ -93,36 +86,13 @@ def test_moveit_pose_samples_give_the_published_camera_pose() -> None:
         assert np.linalg.norm(t - exp) <= 0.01 * min(np.linalg.norm(t), np.linalg.norm(exp)), (m, t)
 
 
-def _industrial() -> tuple[list[np.ndarray], list, CameraModel, CharucoSpec]:
-    d = REAL / "industrial_calibration_charuco_handeye"
-    spec = CharucoSpec(
-        squares_x=5,
-        squares_y=7,
-        square_length_m=0.036195,
-        marker_length_m=0.018256,
-        dictionary="DICT_6X6_250",
-    )
-    cam = CameraModel(
-        model="pinhole",
-        width=1600,
-        height=1200,
-        K=np.array([[1352.02747, 0, 789.67065], [0, 1356.14287, 627.2995], [0, 0, 1]]),
-        dist=np.zeros(5),
-    )
-    Ts, dets = [], []
-    for e in yaml.safe_load((d / "cal_data.yaml").read_text())["data"]:
-        p = yaml.safe_load((d / e["pose"]).read_text())
-        det = detect_charuco(cv2.imread(str(d / e["image"])), spec)
-        if drop_reason(det, spec, 0.5) is None:
-            Ts.append(
-                T_from_quat_xyzw([p["x"], p["y"], p["z"]], [p["qx"], p["qy"], p["qz"], p["qw"]])
-            )
-            dets.append(det)
-    return Ts, dets, cam, spec
-
-
+@pytest.mark.skipif(
+    not (SHARED / "industrial_calibration_charuco_handeye").is_dir(),
+    reason=f"the shared real data sets ({SHARED}) are not on this machine",
+)
 def test_industrial_eye_to_hand_meets_upstream_acceptance() -> None:
-    Ts, dets, cam, spec = _industrial()
+    s = industrial()
+    Ts, dets, cam, spec = s.T_base_ee, s.detections, s.camera, s.spec
     assert len(dets) == 14  # images with 4 and 9 of 24 corners are dropped
     r = calibrate_handeye(Ts, dets, cam, spec, setup="eye-to-hand")
     # upstream: sqrt(final_cost / residuals) = half the 2-D rms, below 1.5 px
@@ -135,10 +105,8 @@ def test_industrial_eye_to_hand_meets_upstream_acceptance() -> None:
         ori.append(rotation_angle_rad(pred[:3, :3], pnp[:3, :3]))
     assert np.mean(pos) < 0.006 and np.mean(ori) < 0.02617993877991494
     # and near the upstream guess (README: ~10 mm and 0.2 deg from it)
-    guess = T_from_quat_xyzw(
-        [-0.019646, 1.27843, 0.283965], [-0.048080, -0.558686, 0.827604, -0.025104]
-    )
-    t_mm, r_deg = _err(r.X, guess)
+    assert s.published_X is not None  # upstream's guess
+    t_mm, r_deg = _err(r.X, s.published_X)
     assert t_mm < 20 and r_deg < 1.0
 
 

@@ -48,6 +48,7 @@ BUDGETS: dict[str, tuple[float, bool]] = {
     "drift": (90.0, True),
     "fleet": (150.0, False),
     "handeye": (150.0, True),
+    "hardening": (90.0, False),
     "ingest": (150.0, True),
     "memory": (90.0, False),
     "recalibration": (200.0, True),

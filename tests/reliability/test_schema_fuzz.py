@@ -171,7 +171,12 @@ def _images(png: bytes) -> st.SearchStrategy[bytes]:
 
 
 def test_frames_multipart_bodies_never_give_a_5xx(daemon: Daemon) -> None:
-    png = rh.rendered_pngs(n=3)["fixed"][0]
+    import cv2
+    import numpy as np
+
+    # a rendered frame at the overhead camera's size (another size is image_size_mismatch)
+    small = cv2.imdecode(np.frombuffer(rh.rendered_pngs(n=3)["fixed"][0], np.uint8), 0)
+    png = cv2.imencode(".png", cv2.resize(small, (1920, 1080)))[1].tobytes()
     failures: list[str] = []
     statuses: Counter[int] = Counter()
     with TestClient(daemon.app, raise_server_exceptions=False) as c:

@@ -500,15 +500,11 @@ def handeye(
     matched = _match_poses(entries, poses, seen_in, max_skew_s)
     to_read = [(k, p) for k, (_, s, p) in enumerate(matched) if s is None and p is not None]
 
-    def read(kp: tuple[int, Path]) -> tuple[int, Frame]:
-        k, p = kp
-        return k, Frame(name=p.name, image=read_image_file(p), timestamp_s=None, path=p)
+    def files() -> Iterator[Frame]:  # read one at a time: only detections are kept
+        for _, p in to_read:
+            yield Frame(name=p.name, image=read_image_file(p), timestamp_s=None, path=p)
 
-    with _bad_input():
-        read_frames = dict(_progress(to_read, "reading images", read, len(to_read)))
-    fresh = _detect_frames(
-        [read_frames[k] for k, _ in to_read], spec, inverted, "detecting board", len(to_read)
-    )
+    fresh = _detect_frames(files(), spec, inverted, "reading and detecting", len(to_read))
     fresh_by_k = {k: s for (k, _), s in zip(to_read, fresh, strict=True)}
     pairs = [(e, s if s is not None else fresh_by_k[k]) for k, (e, s, _) in enumerate(matched)]
     all_seen = [s for _, s in pairs]
@@ -724,12 +720,11 @@ def stereo(
                 fail(f"pairs file {pairs}: entry {k} needs left and right")
             paths += [pairs.parent / str(e["left"]), pairs.parent / str(e["right"])]
 
-        def read(p: Path) -> Frame:
-            return Frame(name=p.name, image=read_image_file(p), timestamp_s=None, path=p)
+        def files() -> Iterator[Frame]:  # read one at a time: only detections are kept
+            for p in paths:
+                yield Frame(name=p.name, image=read_image_file(p), timestamp_s=None, path=p)
 
-        with _bad_input():
-            frames = _progress(paths, "reading images", read, len(paths))
-        seen = _detect_frames(frames, spec, inverted, "detecting board", len(frames))
+        seen = _detect_frames(files(), spec, inverted, "reading and detecting", len(paths))
         matched = [(seen[2 * i], seen[2 * i + 1]) for i in range(len(paths) // 2)]
     else:
         assert inputs is not None

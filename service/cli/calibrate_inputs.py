@@ -515,6 +515,7 @@ def read_poses(path: Path) -> list[PoseEntry]:
         raise BadCalibrationInput(f"poses file {path} does not exist") from None
     except (OSError, UnicodeDecodeError) as e:
         raise BadCalibrationInput(f"cannot read poses file {path}: {e}") from None
+    text = text.removeprefix("\ufeff")  # a spreadsheet's byte-order mark
     first = text.lstrip().split("\n", 1)[0].strip().lower().replace(" ", "")
     if first.startswith(("image,", "timestamp,")):
         return _csv_poses(text, path)

@@ -53,7 +53,13 @@ def parse_filestorage(text: str) -> dict[str, Any]:
     try:
         if not fs.isOpened():
             raise InvalidCalibrationFile("not a readable OpenCV FileStorage file")
-        out = _fs_node(fs.root())
+        try:
+            out = _fs_node(fs.root())
+        except (cv2.error, SystemError) as e:  # e.g. a matrix whose data do not fill it
+            lines = str(e.__cause__ or e).strip().splitlines()
+            raise InvalidCalibrationFile(
+                f"an OpenCV FileStorage node cannot be read: {lines[-1] if lines else e}"
+            ) from None
     finally:
         fs.release()
     if not isinstance(out, dict):

@@ -34,6 +34,7 @@ from service.calibration.formats._common import (
     fit_dist,
     no_skew,
     num,
+    number,
 )
 from service.calibration.formats.calwatch import pose_matrix
 from service.calibration.model import ID_PATTERN, CameraCalibration
@@ -166,8 +167,10 @@ def kalibr_from_mapping(raw: Mapping[str, Any]) -> list[CameraCalibration]:
             dist=dist,
             parent=parent,
             T_parent_camera=T,
-            rms_px=None if rms is None else float(rms),
-            time_offset_s=float(meta.get("time_offset_s", 0.0) or 0.0),
+            rms_px=None if rms is None else number(rms, f"{where}.calwatch.rms_px"),
+            time_offset_s=number(
+                meta.get("time_offset_s", 0.0) or 0.0, f"{where}.calwatch.time_offset_s"
+            ),
         )
         out.append(cal)
         ids.append(cid)

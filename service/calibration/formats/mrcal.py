@@ -28,6 +28,7 @@ from service.calibration.formats._common import (
     fit_dist,
     no_skew,
     num,
+    number,
 )
 from service.calibration.model import CameraCalibration
 from service.geometry import R_to_rvec, invert, make_T, rvec_to_R
@@ -156,6 +157,6 @@ def mrcal_from_mapping(
         dist=dist,
         parent=frame,
         T_parent_camera=invert(T_cam_parent) if has_pose else None,
-        rms_px=None if rms is None else float(rms),
-        time_offset_s=float(meta.get("time_offset_s", 0.0) or 0.0),
+        rms_px=None if rms is None else number(rms, "calwatch.rms_px"),
+        time_offset_s=number(meta.get("time_offset_s", 0.0) or 0.0, "calwatch.time_offset_s"),
     )

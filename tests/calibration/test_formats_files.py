@@ -213,6 +213,12 @@ def test_formats_refuse_what_they_cannot_hold() -> None:
         " 'imagersize': [640, 480], 'extrinsics': [0,0,0,0,0,0]}",
         "cam0: {camera_model: omni, intrinsics: [0.8, 833.0, 830.3, 373.8, 253.7],"
         " distortion_model: radtan, distortion_coeffs: [0, 0, 0, 0], resolution: [752, 480]}",
+        # Found by mutating files: OpenCV refusing a node while it is read, a non-number.
+        "%YAML 1.2\n---\nimage_width: 640\nimage_height: 480\ncamera_matrix: !!opencv-matrix\n"
+        "   rows: 3\n   cols: 3\n   dt: d\n   data: [ 1., 0., 320. ]\n",
+        "{'lensmodel': 'LENSMODEL_OPENCV4', 'intrinsics': [500, 500, 320, 240, 0, 0, 0, 0],"
+        " 'extrinsics': [0, 0, 0, 0, 0, 0], 'imagersize': [640, 480],"
+        " 'calwatch': {'camera_id': 'c', 'rms_px': 'None'}}",
         "[" * 2000,
         "{" * 2000,
     ],

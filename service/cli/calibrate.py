@@ -227,7 +227,10 @@ def _detect_sources(
 
 def _inversion_hint(inverted: bool) -> str:
     if inverted:
-        return "it does without inversion: the print looks normal (black on white), drop --inverted"
+        return (
+            "the image without inversion shows it: the print looks normal (black on white), "
+            "drop --inverted"
+        )
     return (
         "the inverted image shows it: the print looks colour-inverted (white on black), "
         "pass --inverted"
@@ -247,8 +250,8 @@ def _fail_if_inverted(seen: Sequence[Seen], n_kept: int, inverted: bool) -> None
     hinted = sum(s.inverted_hint for s in seen)
     if hinted and n_kept == 0:
         fail(
-            f"no frame shows a marker of the board as read, but in {hinted} of {len(seen)} "
-            f"{_inversion_hint(inverted)}"
+            f"no frame is usable: in {hinted} of {len(seen)} no marker of the board is found as "
+            f"read, but {_inversion_hint(inverted)}"
         )
 
 

@@ -133,6 +133,16 @@ class HandEyeResult:
         return "T_ee_board" if self.setup == "eye-to-hand" else "T_base_board"
 
     @property
+    def warnings(self) -> list[str]:
+        """What the uncertainty components say a user should know (empty when nothing)."""
+        out = []
+        for name, u in ((self.x_name, self.uncertainty_X), (self.z_name, self.uncertainty_Z)):
+            w = None if u is None else u.warning(name, "poses")
+            if w is not None:
+                out.append(w)
+        return out
+
+    @property
     def sigma_translation_mm(self) -> float:
         """RMS length of X's translation error implied by the covariance."""
         return float(np.linalg.norm(self.sigma_X_t_mm))
@@ -177,6 +187,7 @@ class HandEyeResult:
                 },
             },
             "uncertainty_components": components,
+            "warnings": self.warnings,
             "per_view_rms_px": self.per_view_rms_px.tolist(),
             "initial": [{"method": s.method, "rms_px": s.rms_px} for s in self.initial],
         }

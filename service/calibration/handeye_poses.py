@@ -81,6 +81,16 @@ class PoseHandEyeResult:
     def z_name(self) -> str:
         return "T_ee_board" if self.setup == "eye-to-hand" else "T_base_board"
 
+    @property
+    def warnings(self) -> list[str]:
+        """What the uncertainty components say a user should know (empty when nothing)."""
+        out = []
+        for name, u in ((self.x_name, self.uncertainty_X), (self.z_name, self.uncertainty_Z)):
+            w = u.warning(name, "samples")
+            if w is not None:
+                out.append(w)
+        return out
+
     def to_json(self) -> dict[str, Any]:
         return {
             "setup": self.setup,
@@ -106,6 +116,7 @@ class PoseHandEyeResult:
                 },
                 "leave_k_out": None if self.leave_k_out is None else self.leave_k_out.to_json(),
             },
+            "warnings": self.warnings,
         }
 
 

@@ -122,6 +122,20 @@ class PoseUncertainty:
             data_exceed_model=tuple(bool(e) for e in exceed),
         )
 
+    def warning(self, name: str, what: str = "views") -> str | None:
+        """What to tell a user when the leave-k-out spread overruled the model, else None."""
+        if not any(self.data_exceed_model) or self.leave_k_out is None:
+            return None
+        lt, lr = self.leave_k_out.translation_norm_mm, self.leave_k_out.rotation_norm_deg
+        mt, mr = self.model.translation_norm_mm, self.model.rotation_norm_deg
+        return (
+            f"{name}: the leave-out spread over the {what} ({lt:.2f} mm / {lr:.3f} deg) is "
+            f"{max(lt / max(mt, 1e-12), lr / max(mr, 1e-12)):.1f}x what corner noise and the "
+            f"configured FK accuracy explain ({mt:.2f} mm / {mr:.3f} deg): an error the model "
+            "leaves out (intrinsics, board flatness, robot accuracy) moves the views, and the "
+            "reported 1-sigma is that spread"
+        )
+
     def to_json(self) -> dict[str, Any]:
         return {
             "formal": self.formal.to_json(),

@@ -151,6 +151,9 @@ def test_real_1_sigma_is_within_x2_of_the_leave_k_out_spread(
     model = np.array(_norms(one.uncertainty_X.model))
     assert np.all(model < 0.5 * np.array(_norms(exact.uncertainty_X.leave_k_out))), (name, model)
     assert any(one.uncertainty_X.data_exceed_model)
+    # ... and a warning the CLI prints under its verdict says so.
+    assert any(w.startswith(f"{one.x_name}: the leave-out spread") for w in one.warnings)
+    assert one.to_json()["warnings"] == one.warnings
 
 
 def test_every_real_hand_eye_set_is_covered() -> None:

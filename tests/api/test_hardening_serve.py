@@ -88,3 +88,27 @@ def test_a_nul_is_422_and_the_connection_stays_usable(server: H.Server) -> None:
             r = c.get(f"/v1/rigs/{RIG}/drift?{q}", headers=H.auth("read"))
             assert r.status_code == 422 and r.json()["error"]["code"] == "bad_input"
             assert c.get("/v1/rigs", headers=H.auth("read")).status_code == 200
+
+
+def test_on_postgresql_a_nul_is_422_and_the_connection_stays_usable(
+    db_url: str, tmp_path: Path
+) -> None:
+    if not db_url.startswith("postgresql"):
+        pytest.skip("SQLite: the module's server above")
+    cfg = H.write_config(tmp_path / "calwatch.yaml", H.fleet_config(db_url, tmp_path / "spool"))
+    srv = H.Server(cfg, tmp_path / "serve.log")
+    eye = {"matrix": [[1.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1.0]]}
+    try:
+        with httpx.Client(base_url=srv.url, timeout=10.0, trust_env=False) as c:
+            for q in ("camera=a%00b", "kind=a%00b"):
+                r = c.get(f"/v1/rigs/{RIG}/drift?{q}", headers=H.auth("read"))
+                assert r.status_code == 422 and r.json()["error"]["code"] == "bad_input"
+                assert c.get("/v1/rigs", headers=H.auth("read")).status_code == 200
+            state = {"timestamp": H.T0, "T_base_ee": eye, "links": {"he\x00ad": eye}}
+            r = c.post(f"/v1/rigs/{RIG}/robot-states", json={"states": [state]},
+                       headers=H.auth("ingest"))  # fmt: skip
+            assert r.status_code == 422, r.text
+            assert c.get("/v1/rigs", headers=H.auth("read")).status_code == 200
+        assert "DataError" not in srv.tail(100_000)
+    finally:
+        srv.stop()

@@ -648,7 +648,16 @@ def test_real_eye_to_hand_from_a_quaternion_csv(tmp_path: Path) -> None:
     )
     assert res.exit_code == 0, res.stderr
     assert "from 14 poses" in res.stdout and res.stderr.count("dropped ") == 2
-    X = np.array(yaml.safe_load(out.read_text())["T_base_camera"]["matrix"])
+    doc = yaml.safe_load(out.read_text())
+    X = np.array(doc["T_base_camera"]["matrix"])
+    # the leave-out spread of this real set is several times what corner noise explains
+    # (measured 4.0x for T_base_camera): the result says so, and so must the terminal
+    warnings = collect_warnings(doc)
+    if "warnings" in doc:
+        assert warnings, "this real set's result should hold a warning"
+    lines = res.stdout.splitlines()
+    for w in warnings:
+        assert f"  warning: {w}" in lines
     guess = T_from_quat_xyzw(
         [-0.019646, 1.27843, 0.283965], [-0.048080, -0.558686, 0.827604, -0.025104]
     )

@@ -3,6 +3,7 @@ for a version posted back as an import, unchanged."""
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -17,7 +18,13 @@ R = "/v1/rigs/arm-1"
 
 
 @pytest.fixture
-def active(client: TestClient) -> dict[str, Any]:
+def any_client(daemon_any_db: Any) -> Iterator[TestClient]:
+    """A client of the daemon on SQLite and on PostgreSQL."""
+    with TestClient(daemon_any_db.app, raise_server_exceptions=False) as c:
+        yield c
+
+
+def _activate(client: TestClient) -> dict[str, Any]:
     r = client.post(f"{R}/calibrations?activate=true", json=import_body(), headers=auth("admin"))
     assert r.status_code == 201, r.text
     r2 = client.post(
@@ -26,6 +33,11 @@ def active(client: TestClient) -> dict[str, Any]:
     assert r2.status_code == 201
     out: dict[str, Any] = r.json()
     return out
+
+
+@pytest.fixture
+def active(client: TestClient) -> dict[str, Any]:
+    return _activate(client)
 
 
 def _post_back(client: TestClient, got: Any) -> dict[str, Any]:
@@ -49,8 +61,10 @@ def _same(a: dict[str, Any], b: dict[str, Any], *, pose_atol: float = 0.0) -> No
 
 
 def test_every_get_posted_back_unchanged_imports_the_same_cameras(
-    client: TestClient, active: dict[str, Any]
+    any_client: TestClient,
 ) -> None:
+    client = any_client
+    active = _activate(client)
     v = active["id"]
     cams = {c["camera_id"]: c for c in active["cameras"]}
     read = auth("read")

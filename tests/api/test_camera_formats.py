@@ -105,7 +105,7 @@ def test_every_get_posted_back_unchanged_imports_the_same_cameras(
             _same(back["cameras"][0], cams[cam], pose_atol=1e-12 if fmt == "mrcal" else 0.0)
 
 
-def test_kalibr_holds_every_camera_it_can_and_names_the_one_it_cannot(
+def test_kalibr_holds_every_camera_or_names_the_one_it_cannot(
     client: TestClient, active: dict[str, Any]
 ) -> None:
     read = auth("read")

@@ -1,7 +1,8 @@
 """Stereo for every model pair, the square-length check's own tolerance, honest 1-sigma.
 
-Rendered pairs (``stereo_sim``: a 6 cm pair at 640x360, 12 pairs, exact intrinsics) and the
-real OpenCV sample pairs (``../shared/data/real/opencv_chessboard_stereo``).
+Rendered pairs (``stereo_sim``: a 6 cm pair at 640x360, 12 pairs, exact intrinsics), the real
+OpenCV sample pairs (``../shared/data/real/opencv_chessboard_stereo``) and the same pairs as
+Bouguet's stereo example with his published result (``tests/data/real/bouguet_stereo_example5``).
 """
 
 from __future__ import annotations
@@ -149,10 +150,10 @@ def test_reported_sigma_matches_the_spread_over_seeds() -> None:
     assert np.all(ratio > 1 / 1.5) and np.all(ratio < 1.5), ratio
 
 
-def _chessboard(name: str) -> CharucoDetection:
-    g = cv2.imread(str(CHESS / name), cv2.IMREAD_GRAYSCALE)
+def _chessboard(path: Path) -> CharucoDetection:
+    g = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     ok, c = cv2.findChessboardCorners(g, (9, 6))
-    assert ok, name
+    assert ok, path
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.1)
     c = cv2.cornerSubPix(g, c, (5, 5), (-1, -1), crit)
     return CharucoDetection(
@@ -177,7 +178,7 @@ def test_real_chessboard_pairs_and_their_leave_out_spread() -> None:
     names = [n.removeprefix("left") for n in exp["images"]]
     cams, dets = [], []
     for side in ("left", "right"):
-        d = [_chessboard(side + n) for n in names]
+        d = [_chessboard(CHESS / (side + n)) for n in names]
         frames = CharucoFrames(
             indices=tuple(range(len(d))),
             names=tuple(names),
@@ -255,3 +256,44 @@ def test_the_intrinsics_covariance_is_propagated(mixed: RenderedPairs) -> None:
     assert 1 / 1.5 < spread_r / pred_r < 1.5, (spread_r, pred_r)
     with pytest.raises(BadInput, match="parameters"):
         stereo_calibrate(rp.left, rp.right, rp.pairs, rp.spec, intrinsics_cov=(C, None))
+
+
+BOUGUET = Path(__file__).resolve().parents[1] / "data" / "real" / "bouguet_stereo_example5"
+
+
+def test_bouguet_pairs_agree_with_the_published_result_within_the_sigmas() -> None:
+    """The same 13 pairs with Bouguet's 30 mm squares: the difference to his published solve
+    (14 pairs, intrinsics re-estimated; his +- is about 3 sigma) within 2 combined sigmas."""
+    from service.calibration.intrinsics import IntrinsicsConfig, calibrate_intrinsics
+    from service.geometry import T_from_rvec_tvec, rotation_angle_rad
+
+    exp = json.loads((BOUGUET / "expected.json").read_text())
+    spec = CharucoSpec(
+        squares_x=10,
+        squares_y=7,
+        square_length_m=exp["square_length_m"],
+        marker_length_m=exp["square_length_m"] / 2,
+        dictionary="DICT_4X4_50",
+    )
+    cams, dets = [], []
+    cfg = IntrinsicsConfig(outlier_floor_px=10.0, leave_out=False, cross_validate=False)
+    for side in ("left", "right"):
+        d = [_chessboard(BOUGUET / f"{side}{n}.jpg") for n in exp["pairs"]]
+        frames = CharucoFrames(
+            indices=tuple(range(len(d))),
+            names=tuple(exp["pairs"]),
+            detections=tuple(d),
+            dropped=(),
+            image_size=(640, 480),
+        )
+        cams.append(calibrate_intrinsics(frames, spec, "pinhole", config=cfg).camera)
+        dets.append(d)
+    r = stereo_calibrate(cams[0], cams[1], list(zip(dets[0], dets[1], strict=True)), spec)
+    T_pub = invert(T_from_rvec_tvec(np.array(exp["om_rad"]), np.array(exp["T_mm"]) / 1000))
+    pub_t_mm = np.array(exp["T_pm_mm"]) / 3  # his 1-sigma, in the right camera's frame
+    pub_r_deg = np.degrees(np.array(exp["om_pm_rad"]) / 3)
+    d_base = abs(r.baseline_m * 1000 - exp["baseline_mm"])
+    assert d_base < 2 * np.hypot(r.sigma_baseline_mm, pub_t_mm[0])
+    d_rot = np.degrees(rotation_angle_rad(r.T_left_right[:3, :3], T_pub[:3, :3]))
+    assert d_rot < 2 * np.hypot(r.sigma_rotation_deg, np.linalg.norm(pub_r_deg))
+    assert r.square.passed and r.leave_out_groups == 13

@@ -195,9 +195,13 @@ def _initial(
     n = len(cands)
     cost = np.zeros(n)
     for i in range(n):
+        # distance in units of 10 mrad and 10 mm
         d = [
-            rotation_angle_rad(cands[i][:3, :3], cands[j][:3, :3])
-            + np.linalg.norm(cands[i][:3, 3] - cands[j][:3, 3]) / 0.01
+            (
+                rotation_angle_rad(cands[i][:3, :3], cands[j][:3, :3])
+                + float(np.linalg.norm(cands[i][:3, 3] - cands[j][:3, 3]))
+            )
+            / 0.01
             for j in range(n)
         ]
         cost[i] = float(np.median(d))

@@ -759,7 +759,9 @@ def stereo(
     write_atomic(out, yaml.safe_dump(doc_out, sort_keys=False, default_flow_style=None, width=100))
     sq = result.square
     typer.echo(
-        f"T_left_right baseline {result.baseline_m * 1000:.2f} mm, rms {result.rms_px:.3f} px "
+        f"T_left_right baseline {result.baseline_m * 1000:.2f} mm "
+        f"+- {result.sigma_translation_mm:.3f} mm, +- {result.sigma_rotation_deg:.4f} deg "
+        f"(1 sigma), rms {result.rms_px:.3f} px "
         f"from {result.n_pairs} pairs; square {sq.measured_m * 1000:.3f} mm vs "
         f"{sq.expected_m * 1000:.3f} mm ({sq.diagnosis})"
     )

@@ -314,7 +314,7 @@ def _against_published(r: StereoResult) -> list[dict[str, Any]]:
 
 
 def run(quick: bool = False) -> list[dict[str, Any]]:
-    seeds = range(8 if quick else 20)
+    seeds = range(5 if quick else 20)
     rows: list[dict[str, Any]] = []
     for lm, rm in MODEL_PAIRS:
         rows.extend(_simulated(lm, rm, seeds))

@@ -472,6 +472,21 @@ def handeye(
     ),
     min_corner_fraction: float = typer.Option(0.5, "--min-corner-fraction", help=_FRACTION_HELP),
     inverted: bool = typer.Option(False, "--inverted", help=_INVERTED_HELP),
+    fk_accuracy_mm: float = typer.Option(
+        0.1, "--fk-accuracy-mm", help="The robot's FK accuracy, 1 sigma per axis, in mm."
+    ),
+    fk_accuracy_deg: float = typer.Option(
+        0.01, "--fk-accuracy-deg", help="The robot's FK accuracy, 1 sigma per axis, in degrees."
+    ),
+    leave_out: int | None = typer.Option(
+        None,
+        "--leave-out",
+        min=0,
+        help="Poses per group of the leave-k-out spread (default: 1 up to 20 poses; 0: none).",
+    ),
+    resolve_leave_out: bool = typer.Option(
+        False, "--resolve-leave-out", help="Re-solve every leave-out group (slower, exact)."
+    ),
 ) -> None:
     """Hand-eye: T_ee_camera (eye-in-hand) or T_base_camera (eye-to-hand) with uncertainties."""
     import numpy as np
@@ -543,6 +558,10 @@ def handeye(
             spec,
             setup=setup,  # type: ignore[arg-type]
             method=method,
+            robot_sigma_mm=fk_accuracy_mm,
+            robot_sigma_deg=fk_accuracy_deg,
+            leave_out=leave_out,
+            resolve_leave_out=resolve_leave_out,
         )
     doc_out: dict[str, Any] = {"camera_id": cal.camera_id, **_plain(result.to_json())}
     doc_out["views"] = [n for n, _, _ in solve]

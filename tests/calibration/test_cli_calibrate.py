@@ -176,6 +176,26 @@ def test_handeye_cli(tmp_path: Path) -> None:
     assert load_camera_file(cam.read_text()).camera_id == "wrist"
 
 
+def test_handeye_cli_fk_accuracy(tmp_path: Path) -> None:
+    """--fk-accuracy-mm/--fk-accuracy-deg reach the solve: a worse robot gives a larger 1-sigma."""
+    board, cam, poses, _ = _handeye_files(tmp_path, 43, 10)
+    sigmas = []
+    for fk_mm, fk_deg in ((0.1, 0.01), (2.0, 0.2)):
+        out = tmp_path / f"he-{fk_mm}.yaml"
+        args = ["calibrate", "handeye", "--board", str(board), "--intrinsics", str(cam)]
+        args += ["--setup", "eye-in-hand", "--poses", str(poses), "--out", str(out)]
+        args += ["--fk-accuracy-mm", str(fk_mm), "--fk-accuracy-deg", str(fk_deg)]
+        res = runner.invoke(app, args)
+        assert res.exit_code == 0, res.stderr
+        doc = yaml.safe_load(out.read_text())
+        comp = doc["uncertainty_components"]
+        assert comp["fk_accuracy"]["translation_mm"] == pytest.approx(fk_mm)
+        sigmas.append(np.linalg.norm(doc["uncertainty"]["T_ee_camera"]["translation_mm"]))
+    assert sigmas[1] > 2 * sigmas[0]
+    res = runner.invoke(app, [*args[:-4], "--fk-accuracy-mm", "-1", "--fk-accuracy-deg", "0.1"])
+    assert res.exit_code == 2
+
+
 def test_handeye_cli_degenerate(tmp_path: Path) -> None:
     board, cam, poses, _ = _handeye_files(tmp_path, 42, 5, max_tilt_deg=0.0)
     out = tmp_path / "he.yaml"

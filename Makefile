@@ -20,8 +20,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/calwatch demo $(ARGS)
 
+# One BLAS thread per test process: the solves are small, and two xdist workers on two cores
+# with multi-threaded OpenBLAS each ran ~10x slower (measured on the hand-eye tests under load).
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile $(ARGS)
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -n $(JOBS) --dist loadfile $(ARGS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check service tests bench migrations

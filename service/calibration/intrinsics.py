@@ -22,6 +22,18 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from service.calibration.intrinsics_refine import (
+    Refined,
+    combined_covariance,
+    refine,
+    with_leave_out,
+)
+from service.calibration.intrinsics_uncertainty import (
+    CV_RATIO_WARN,
+    CrossValidation,
+    cross_validation,
+    projection_sigma_px,
+)
 from service.calibration.model import PARENT_BASE, CameraCalibration
 from service.errors import BadInput
 from service.geometry import T_from_rvec_tvec
@@ -55,6 +67,11 @@ class IntrinsicsConfig:
     a view whose rms exceeds max(factor * median view rms, floor) is rejected, worst first, while
     at least ``min_views`` remain. ``grid``: (columns, rows) of the coverage grid.
     ``extrapolate_warn_px``: warn when the projection at an image corner has a larger 1-sigma.
+    ``corner_outlier_k``: after OpenCV's solve, the refinement leaves out each corner whose
+    residual exceeds this many robust sigmas (0: keep every corner). ``fit_board_warp``: the
+    refinement fits the board's two-parameter warp (``intrinsics_refine``). ``leave_out``: the
+    reported 1-sigma also covers the leave-views-out spread. ``cross_validate``: solve the two
+    halves of the views too and compare them (needs 2 x ``min_views`` views).
     """
 
     good_px: float = 0.3
@@ -65,6 +82,10 @@ class IntrinsicsConfig:
     grid: tuple[int, int] = (8, 6)
     min_corner_fraction: float = 0.5
     extrapolate_warn_px: float = 0.5
+    corner_outlier_k: float = 4.0
+    fit_board_warp: bool = True
+    leave_out: bool = True
+    cross_validate: bool = True
 
     def __post_init__(self) -> None:
         if not 0 < self.good_px <= self.suspect_px:
@@ -73,6 +94,8 @@ class IntrinsicsConfig:
             raise ValueError("min_views must be at least 3")
         if self.grid[0] < 1 or self.grid[1] < 1:
             raise ValueError("grid must have at least one cell")
+        if self.corner_outlier_k != 0 and self.corner_outlier_k < 2.5:
+            raise ValueError("corner_outlier_k must be 0 (off) or at least 2.5 sigmas")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -137,11 +160,22 @@ class Extrapolation:
 class IntrinsicsResult:
     """The calibrated camera and everything needed to judge it.
 
-    Per kept view i: names[i], per_view_rms_px[i], T_camera_board[i] (4, 4),
-    corners_px[i] (N_i, 2), residuals_px[i] (N_i, 2) = projected - detected.
+    Per kept view i: names[i], per_view_rms_px[i] (its inlier corners), T_camera_board[i]
+    (4, 4), corners_px[i] (N_i, 2), residuals_px[i] (N_i, 2) = projected - detected (outliers
+    included), outlier_corners[i] (N_i,) bool: the corners the refinement left out.
+    ``rms_px``: over the inlier corners.
     std_devs: 1-sigma of each parameter of PARAM_NAMES[model] (px for fx..cy; 0 for one held
-    fixed). model_selection (rational only): which coefficients were held at 0 and the F-test
-    that decided it (``_fit_selected``).
+    fixed): the formal one (``std_devs_formal``: the Jacobian and the inliers' residual
+    variance), raised to the leave-views-out spread (``std_devs_leave_out``; None with fewer
+    than 3 views) where that is larger than its own scatter explains
+    (``intrinsics_refine.combined_covariance``). covariance: (P, P) of the intrinsics, the one std_devs come from (what
+    ``projection_sigma_px`` uses). board_warp: the board's warp (w_x, w_y) as fitted
+    (``fitted_mm``: the deflection of its centre lines, ``intrinsics_refine``), its 1-sigma
+    (``sigma_mm``), the Wald test's ``p_value`` against a flat board and whether the solve
+    kept it (``used``; when not, the board is held flat).
+    model_selection (rational only): which coefficients were held at 0 and the F-test
+    that decided it (``_fit_selected``). cross_validation: the two halves' comparison (None,
+    with ``cross_validation_note`` saying why, when there are too few views or it is off).
     """
 
     camera: CameraModel
@@ -158,10 +192,38 @@ class IntrinsicsResult:
     verdict: Verdict
     config: IntrinsicsConfig
     model_selection: dict[str, Any] | None = None
+    outlier_corners: tuple[NDArray[np.bool_], ...] = field(default=(), repr=False)
+    std_devs_formal: dict[str, float] = field(default_factory=dict)
+    std_devs_leave_out: dict[str, float] | None = None
+    covariance: Array = field(default_factory=lambda: np.zeros((0, 0)), repr=False)
+    board_warp: dict[str, Any] = field(default_factory=dict)
+    cross_validation: CrossValidation | None = None
+    cross_validation_note: str = ""
 
     @property
     def n_corners(self) -> int:
         return int(sum(c.shape[0] for c in self.corners_px))
+
+    @property
+    def n_outlier_corners(self) -> int:
+        return int(sum(int(m.sum()) for m in self.outlier_corners))
+
+    @property
+    def warnings(self) -> tuple[str, ...]:
+        """Every finding the user should read beside the verdict."""
+        out = list(self.extrapolation.warnings)
+        cv = self.cross_validation
+        if cv is not None and cv.ratio > CV_RATIO_WARN:
+            out.append(
+                f"cross-validation: {cv.verdict} (rms {cv.rms_px:.3g} px, predicted "
+                f"{cv.predicted_rms_px:.3g} px)"
+            )
+        return tuple(out)
+
+    def projection_sigma_px(self, px: NDArray[np.float64]) -> Array:
+        """(N,) 1-sigma (worst direction, px) of the projection at pixels ``px`` (N, 2), the
+        best-aligning rotation removed (``intrinsics_uncertainty``)."""
+        return projection_sigma_px(self.camera, self.covariance, px)
 
     def to_calibration(
         self, camera_id: str, *, serial: str = "", parent: str = PARENT_BASE
@@ -211,7 +273,35 @@ class IntrinsicsResult:
             "coverage": self.coverage.to_json(),
             "extrapolation": self.extrapolation.to_json(),
             **({"model_selection": self.model_selection} if self.model_selection else {}),
+            "std_devs_formal": dict(self.std_devs_formal),
+            "std_devs_leave_out": (
+                dict(self.std_devs_leave_out) if self.std_devs_leave_out is not None else None
+            ),
+            "outlier_corners": self.n_outlier_corners,
+            "board_warp": dict(self.board_warp),
+            "projection_sigma_px": self._projection_summary(),
+            "cross_validation": (
+                self.cross_validation.to_json()
+                if self.cross_validation is not None
+                else {"skipped": self.cross_validation_note}
+            ),
+            "warnings": list(self.warnings),
         }
+
+    def _projection_summary(self) -> dict[str, float]:
+        m = self.camera
+        if self.covariance.size == 0:
+            return {}
+        corners = np.array(
+            [
+                [0.0, 0.0],
+                [m.width - 1.0, 0.0],
+                [0.0, m.height - 1.0],
+                [m.width - 1.0, m.height - 1.0],
+            ]
+        )
+        s = self.projection_sigma_px(np.vstack([[[m.cx, m.cy]], corners]))
+        return {"centre": float(s[0]), "image_corners_max": float(np.max(s[1:]))}
 
 
 def verdict_for(rms_px: float, config: IntrinsicsConfig) -> Verdict:
@@ -285,13 +375,13 @@ def _project_with_jacobian(
 
 @dataclass(frozen=True, slots=True)
 class _Fit:
+    """OpenCV's solve: the start of the refinement and what the F-test compares."""
+
     K: Array
     dist: Array
     rvecs: list[Array]
     tvecs: list[Array]
     residuals: list[Array]  # (N_i, 2) per view
-    std: Array  # (P,); 0 for a fixed coefficient
-    cov: Array  # (P, P) of the intrinsics; 0 in a fixed coefficient's row and column
     rss: float  # sum of squared residuals
     dof: int  # residuals minus free parameters
     fixed: tuple[str, ...] = ()
@@ -304,44 +394,23 @@ def _fit(
     size: tuple[int, int],
     fixed: tuple[str, ...] = (),
 ) -> _Fit:
+    from service.calibration.intrinsics_refine import _project_only
+
     K, dist, rvecs, tvecs = _solve(model, obj, img, size, fixed)
-    n_int = len(PARAM_NAMES[model])
-    M = len(obj)
-    rows_J: list[Array] = []
-    residuals: list[Array] = []
-    for v in range(M):
-        px, J_int, J_ext = _project_with_jacobian(model, obj[v], rvecs[v], tvecs[v], K, dist)
-        residuals.append(px - img[v])
-        block = np.zeros((J_int.shape[0], n_int + 6 * M))
-        block[:, :n_int] = J_int
-        block[:, n_int + 6 * v : n_int + 6 * v + 6] = J_ext
-        rows_J.append(block)
-    J = np.vstack(rows_J)
-    free = np.array([n not in fixed for n in PARAM_NAMES[model]] + [True] * (6 * M))
-    J = J[:, free]
+    residuals = [
+        _project_only(model, o, r, t, K, dist) - i
+        for o, i, r, t in zip(obj, img, rvecs, tvecs, strict=True)
+    ]
     r = np.concatenate([e.reshape(-1) for e in residuals])
-    dof = max(r.size - J.shape[1], 1)
-    rss = float(r @ r)
-    JtJ = J.T @ J
-    free_int = np.flatnonzero(free[:n_int])
-    cov = np.zeros((n_int, n_int))
-    try:
-        k = free_int.size
-        cov[np.ix_(free_int, free_int)] = (np.linalg.inv(JtJ) * (rss / dof))[:k, :k]
-        std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    except np.linalg.LinAlgError:
-        cov = np.full((n_int, n_int), np.inf)
-        std = np.full(n_int, np.inf)
+    n_free = len(PARAM_NAMES[model]) - len(fixed) + 6 * len(obj)
     return _Fit(
         K=K,
         dist=dist,
         rvecs=rvecs,
         tvecs=tvecs,
         residuals=residuals,
-        std=std,
-        cov=cov,
-        rss=rss,
-        dof=dof,
+        rss=float(r @ r),
+        dof=max(r.size - n_free, 1),
         fixed=fixed,
     )
 
@@ -402,12 +471,11 @@ def _radial(model: ModelName, dist: Array, r_u: Array) -> Array:
     s = r_u**2
     num = 1 + s * (dist[0] + s * (dist[1] + s * dist[4]))
     den = 1 + s * (dist[5] + s * (dist[6] + s * dist[7])) if model == "rational" else 1.0
-    out = r_u * num / den
-    return out
+    return np.asarray(r_u * num / den, dtype=np.float64)
 
 
 def _extrapolation(
-    camera: CameraModel, fit: _Fit, corners: Sequence[Array], extrapolate_warn_px: float
+    camera: CameraModel, cov: Array, corners: Sequence[Array], extrapolate_warn_px: float
 ) -> Extrapolation:
     model = camera.model
     c = np.array([camera.cx, camera.cy])
@@ -425,7 +493,7 @@ def _extrapolation(
     monotonic = bool(reach.size) and bool(np.all(np.diff(r_d[: reach[0] + 1]) > 0))
     # 1-sigma of the projection of the fitted ray through each image corner
     sig = np.inf
-    if np.all(np.isfinite(fit.cov)):
+    if np.all(np.isfinite(cov)):
         rays = camera.normalize(img_corners)
         sig = 0.0
         for ray in rays:
@@ -433,7 +501,7 @@ def _extrapolation(
             _, J, _ = _project_with_jacobian(
                 model, obj, np.zeros(3), np.zeros(3), camera.K, camera.dist
             )
-            sig = max(sig, float(np.sqrt(max(np.trace(J @ fit.cov @ J.T), 0.0))))
+            sig = max(sig, float(np.sqrt(max(np.trace(J @ cov @ J.T), 0.0))))
     warnings: list[str] = []
     if not monotonic:
         warnings.append(
@@ -550,26 +618,187 @@ def calibrate_intrinsics(
         for seq in (dets, view_names, view_index, obj, img):
             del seq[worst]  # type: ignore[attr-defined]
         fit, selection = _fit_selected(model, obj, img, size)
-    per_view = np.array([np.sqrt(np.mean(np.sum(e**2, axis=1))) for e in fit.residuals])
-    all_r = np.concatenate(fit.residuals)
+    names_p = PARAM_NAMES[model]
+    ref, cov, warp_test = _refined(model, spec, obj, img, fit, cfg)
+    P = len(names_p)
+    K, dist = _K_dist_of(ref.theta)
+    camera = CameraModel(model=model, width=size[0], height=size[1], K=K, dist=dist)
+    inl = ref.inliers
+    per_view = np.array(
+        [
+            np.sqrt(np.mean(np.sum(e[m] ** 2, axis=1)))
+            for e, m in zip(ref.residuals, inl, strict=True)
+        ]
+    )
+    all_r = np.concatenate([e[m] for e, m in zip(ref.residuals, inl, strict=True)])
     rms = float(np.sqrt(np.mean(np.sum(all_r**2, axis=1))))
-    camera = CameraModel(model=model, width=size[0], height=size[1], K=fit.K, dist=fit.dist)
-    Ts = tuple(T_from_rvec_tvec(r, t) for r, t in zip(fit.rvecs, fit.tvecs, strict=True))
+    Ts = tuple(T_from_rvec_tvec(r, t) for r, t in zip(ref.rvecs, ref.tvecs, strict=True))
     centre_b = spec.corners_board().mean(axis=0)
     distances = np.array([float(np.linalg.norm(T[:3, :3] @ centre_b + T[:3, 3])) for T in Ts])
+    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    std_f = np.sqrt(np.clip(np.diag(ref.cov_formal), 0.0, None))
+    std_lo = (
+        np.sqrt(np.clip(np.diag(ref.cov_leave_out), 0.0, None))
+        if ref.cov_leave_out is not None
+        else None
+    )
+    cv, cv_note = _cross_validate(model, spec, obj, img, size, fit, cfg, bool(warp_test["used"]))
     return IntrinsicsResult(
         camera=camera,
         rms_px=rms,
-        std_devs={n: float(s) for n, s in zip(PARAM_NAMES[model], fit.std, strict=True)},
+        std_devs={n: float(x) for n, x in zip(names_p, std[:P], strict=True)},
         names=tuple(view_names),
         per_view_rms_px=per_view,
         T_camera_board=Ts,
         corners_px=tuple(img),
-        residuals_px=tuple(fit.residuals),
+        residuals_px=tuple(ref.residuals),
         rejected=tuple(rejected),
         coverage=_coverage(img, size, distances, cfg.grid),
-        extrapolation=_extrapolation(camera, fit, img, cfg.extrapolate_warn_px),
+        extrapolation=_extrapolation(camera, cov[:P, :P], img, cfg.extrapolate_warn_px),
         verdict=verdict_for(rms, cfg),
         config=cfg,
         model_selection=selection,
+        outlier_corners=tuple(~m for m in inl),
+        std_devs_formal={n: float(x) for n, x in zip(names_p, std_f[:P], strict=True)},
+        std_devs_leave_out=(
+            {n: float(x) for n, x in zip(names_p, std_lo[:P], strict=True)}
+            if std_lo is not None
+            else None
+        ),
+        covariance=cov[:P, :P],
+        board_warp=warp_test,
+        cross_validation=cv,
+        cross_validation_note=cv_note,
     )
+
+
+def _K_dist_of(theta: Array) -> tuple[Array, Array]:
+    K = np.array([[theta[0], 0.0, theta[2]], [0.0, theta[1], theta[3]], [0.0, 0.0, 1.0]])
+    return K, np.asarray(theta[4:], dtype=np.float64)
+
+
+def _board_extent(spec: CharucoSpec) -> tuple[float, float, float, float]:
+    c = spec.corners_board()
+    return float(c[:, 0].min()), float(c[:, 0].max()), float(c[:, 1].min()), float(c[:, 1].max())
+
+
+#: significance of the test that keeps the board-warp term: the data must reject a flat board
+#: this surely (on a flat board the two extra parameters only add variance: measured on renders)
+WARP_ALPHA = 1e-3
+
+
+def _refined(
+    model: ModelName,
+    spec: CharucoSpec,
+    obj: Sequence[Array],
+    img: Sequence[Array],
+    fit: _Fit,
+    cfg: IntrinsicsConfig,
+) -> tuple[Refined, Array, dict[str, Any]]:
+    """OpenCV's ``fit`` refined (``intrinsics_refine``), the covariance to report ((P + 2,
+    P + 2) over the intrinsics and the board warp), and the warp test.
+
+    The warp is fitted, then kept only when a Wald test (its fitted value against its formal
+    covariance, chi-square with 2 degrees of freedom) rejects a flat board at ``WARP_ALPHA``;
+    otherwise the solve is redone with the board flat.
+    """
+    from scipy.stats import chi2
+
+    extent = _board_extent(spec)
+
+    def run(warp: bool) -> Refined:
+        return refine(
+            model,
+            obj,
+            img,
+            extent,
+            fit.K,
+            fit.dist,
+            fit.rvecs,
+            fit.tvecs,
+            fixed=fit.fixed,
+            param_names=PARAM_NAMES[model],
+            fit_warp=warp,
+            outlier_k=cfg.corner_outlier_k,
+            leave_out=False,
+        )
+
+    test: dict[str, Any] = {"fitted_mm": [0.0, 0.0], "sigma_mm": [0.0, 0.0], "p_value": None}
+    ref = run(cfg.fit_board_warp)
+    keep = False
+    if cfg.fit_board_warp:
+        P = len(PARAM_NAMES[model])
+        w = ref.warp_m
+        Cw = ref.cov_formal[P:, P:]
+        try:
+            stat = float(w @ np.linalg.solve(Cw, w))
+        except np.linalg.LinAlgError:
+            stat = 0.0
+        p = float(chi2.sf(stat, 2))
+        keep = p < WARP_ALPHA
+        if keep and cfg.leave_out:
+            ref = with_leave_out(model, obj, img, extent, ref)
+        cov_w = combined_covariance(ref.cov_formal, ref.cov_leave_out, ref.n_groups)
+        sw = np.sqrt(np.clip(np.diag(cov_w[P:, P:]), 0.0, None))
+        test = {
+            "fitted_mm": [1e3 * float(w[0]), 1e3 * float(w[1])],
+            "sigma_mm": [1e3 * float(sw[0]), 1e3 * float(sw[1])],
+            "p_value": p,
+        }
+        if not keep:
+            ref = run(False)
+    if cfg.leave_out and ref.cov_leave_out is None:
+        ref = with_leave_out(model, obj, img, extent, ref)
+    cov = combined_covariance(ref.cov_formal, ref.cov_leave_out, ref.n_groups)
+    test["used"] = keep
+    return ref, cov, test
+
+
+def _cross_validate(
+    model: ModelName,
+    spec: CharucoSpec,
+    obj: Sequence[Array],
+    img: Sequence[Array],
+    size: tuple[int, int],
+    fit: _Fit,
+    cfg: IntrinsicsConfig,
+    warp: bool,
+) -> tuple[CrossValidation | None, str]:
+    """The even and the odd views solved apart (same held coefficients, the board warp fitted
+    or held flat as in the whole solve) and compared, against their formal uncertainty."""
+    if not cfg.cross_validate:
+        return None, "cross-validation is off"
+    M = len(obj)
+    n_needed = 2 * cfg.min_views
+    if n_needed > M:
+        return None, (
+            f"{M} views: cross-validation needs at least {n_needed} (two halves of {cfg.min_views})"
+        )
+    P = len(PARAM_NAMES[model])
+    halves = []
+    for h in (0, 1):
+        o, i = list(obj[h::2]), list(img[h::2])
+        try:
+            K0, d0, rv, tv = _solve(model, o, i, size, fit.fixed)
+        except cv2.error as e:
+            return None, f"a half-solve failed: {e}"
+        ref = refine(
+            model,
+            o,
+            i,
+            _board_extent(spec),
+            K0,
+            d0,
+            rv,
+            tv,
+            fixed=fit.fixed,
+            param_names=PARAM_NAMES[model],
+            fit_warp=warp,
+            outlier_k=cfg.corner_outlier_k,
+            leave_out=False,
+        )
+        K, dist = _K_dist_of(ref.theta)
+        cam = CameraModel(model=model, width=size[0], height=size[1], K=K, dist=dist)
+        halves.append((cam, ref.cov_formal[:P, :P], len(o)))
+    (a, ca, na), (b, cb, nb) = halves
+    return cross_validation(a, ca, na, b, cb, nb), ""

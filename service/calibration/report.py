@@ -208,7 +208,8 @@ def intrinsics_report(r: IntrinsicsResult, camera_id: str) -> ReportData:
         "data_reach": f"{x.data_radius_px:.0f} of {x.corner_radius_px:.0f} px from the "
         "principal point to the image corners",
         "corner_projection_sigma_px": x.corner_sigma_px,
-        "warnings": list(x.warnings),
+        "warnings": list(r.warnings),
+        **_refinement_summary(r),
     }
     if r.model_selection:
         ms = r.model_selection
@@ -237,6 +238,48 @@ def intrinsics_report(r: IntrinsicsResult, camera_id: str) -> ReportData:
         uncertainties=unc,
         thresholds_px=(r.config.good_px, r.config.suspect_px),
     )
+
+
+def _refinement_summary(r: IntrinsicsResult) -> dict[str, Any]:
+    """The refinement's findings in words: corners left out, the board's warp, the projection
+    uncertainty (rotation removed) and the two halves' cross-validation."""
+    out: dict[str, Any] = {
+        "outlier_corners": f"{r.n_outlier_corners} of {r.n_corners} corners left out "
+        f"(beyond {r.config.corner_outlier_k:g} robust sigmas)",
+    }
+    w = r.board_warp
+    if w.get("p_value") is not None:
+        fx, fy = w["fitted_mm"]
+        sx, sy = w["sigma_mm"]
+        out["board_warp"] = (
+            f"{fx:+.3f} +- {sx:.3f} mm along x, {fy:+.3f} +- {sy:.3f} mm along y "
+            f"(centre-line deflection; p = {w['p_value']:.3g} against a flat board: "
+            + ("fitted)" if w["used"] else "held flat)")
+        )
+    p = r.to_json()["projection_sigma_px"]
+    if p:
+        out["projection_sigma_px"] = (
+            f"{p['centre']:.3g} px at the principal point, up to {p['image_corners_max']:.3g} px "
+            "at the image corners (1-sigma, worst direction, best-aligning rotation removed)"
+        )
+    if r.std_devs_leave_out is not None:
+        raised = [
+            k for k in r.std_devs if r.std_devs[k] > r.std_devs_formal.get(k, 0.0) * (1 + 1e-9)
+        ]
+        out["uncertainty_from_views"] = (
+            f"raised to the leave-views-out spread for {', '.join(raised)}"
+            if raised
+            else "the leave-views-out spread agrees with the formal 1-sigma"
+        )
+    cv = r.cross_validation
+    out["cross_validation"] = (
+        f"{cv.rms_px:.3g} px rms ({cv.max_px:.3g} max) between the halves of "
+        f"{cv.n_views[0]} and {cv.n_views[1]} views, {cv.ratio:.2f} x their predicted "
+        f"{cv.predicted_rms_px:.3g} px: {cv.verdict}"
+        if cv is not None
+        else r.cross_validation_note
+    )
+    return out
 
 
 def handeye_report(

@@ -367,18 +367,37 @@ def test_opencv_chessboard_left_matches_published() -> None:
     )
     from service.calibration.intrinsics import IntrinsicsConfig
 
+    # OpenCV's own estimator (no corner rejection, a flat board) reproduces the published values
+    # at their tolerances
+    plain = calibrate_intrinsics(
+        frames,
+        spec,
+        "pinhole",
+        config=IntrinsicsConfig(outlier_floor_px=10.0, corner_outlier_k=0, fit_board_warp=False),
+    )
+    published_dist = np.array(exp["dist_coeffs_k1_k2_p1_p2_k3"])
+    assert abs(plain.rms_px - exp["rms"]) < exp["rms_tolerance_abs"]
+    assert (
+        np.abs(plain.camera.K - np.array(exp["camera_matrix"])).sum()
+        < exp["camera_matrix_tolerance_L1"]
+    )
+    assert np.abs(plain.camera.dist - published_dist).sum() < exp["dist_coeffs_tolerance_L1"]
+    # The default refinement finds this printed board bent (centre-line deflection 0.007
+    # squares along y, p ~ 1e-23 against flat): K stays within the published tolerance, and each
+    # distortion coefficient moves, but by less than its own 1-sigma (k2 by 0.028 of 0.075, k3
+    # by 0.057 of 0.165: the published L1 tolerance of 0.05 is tighter than the data pin them).
     r = calibrate_intrinsics(
         frames, spec, "pinhole", config=IntrinsicsConfig(outlier_floor_px=10.0)
     )
+    assert r.board_warp["used"] and r.board_warp["p_value"] < 1e-3
     assert abs(r.rms_px - exp["rms"]) < exp["rms_tolerance_abs"]
     assert (
         np.abs(r.camera.K - np.array(exp["camera_matrix"])).sum()
         < exp["camera_matrix_tolerance_L1"]
     )
-    assert (
-        np.abs(r.camera.dist - np.array(exp["dist_coeffs_k1_k2_p1_p2_k3"])).sum()
-        < exp["dist_coeffs_tolerance_L1"]
-    )
+    names = ("k1", "k2", "p1", "p2", "k3")
+    for name, got, want in zip(names, r.camera.dist, published_dist, strict=True):
+        assert abs(got - want) < r.std_devs[name], (name, got, want, r.std_devs[name])
 
 
 def test_wrong_board_says_so() -> None:

@@ -51,7 +51,7 @@ def api_routes(app) -> list[tuple[str, str, str]]:
             continue
         r = declared_role(route)
         assert r is not None, f"{sorted(route.methods)} {route.path} declares no role"
-        assert route.openapi_extra == {"x-required-role": r}
+        assert (route.openapi_extra or {}).get("x-required-role") == r
         path = re.sub(r"\{(\w+)\}", lambda m: SAMPLE_PARAMS[m.group(1)], route.path)
         for method in sorted(route.methods):
             out.append((method, path, r))

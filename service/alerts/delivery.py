@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import logging
 import random
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
 from contextlib import AbstractContextManager
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
 from service.alerts.events import AlertEvent
+from service.alerts.ordering import Pending, ordering_of, plan
 from service.alerts.rules import Alert
 from service.alerts.schedule import RetrySchedule
 from service.alerts.sinks import AlertmanagerSink, Clock, Outcome, OutcomeKind, Sink
@@ -60,9 +61,26 @@ def entries_for(
 class OutboxStore(Protocol):
     """The outbox as the worker sees it (a repository: it never commits)."""
 
-    def claim_due(self, *, now: float, limit: int, lease_s: float) -> Sequence[OutboxEntry]:
-        """Up to ``limit`` pending entries due by ``now`` of sinks not disabled, oldest first,
-        each made due again at ``now + lease_s`` so that no other run takes it meanwhile."""
+    def pending(self, sink: str, *, now: float) -> Sequence[Pending]:
+        """Every unfinished entry of ``sink`` (not delivered, failed or superseded), lanes'
+        entries in the order they were written; [] when the sink is disabled, and may be []
+        when none of its entries is due by ``now``."""
+
+    def supersede(self, entry_id: str, *, by: str, now: float) -> bool:
+        """Never send this entry: the newer event ``by`` replaced it. False (and nothing
+        changed) if it is no longer unfinished and unclaimed."""
+
+    def claim(
+        self, entry_ids: Sequence[str], *, now: float, lease_s: float
+    ) -> Sequence[OutboxEntry]:
+        """Those of ``entry_ids`` still due by ``now`` and unclaimed, each claimed until
+        ``now + lease_s`` so that no other run takes it meanwhile (a lease: a run that dies
+        leaves it due again once the lease ends)."""
+
+    def claim_unconfigured(
+        self, known: Collection[str], *, now: float, limit: int, lease_s: float
+    ) -> Sequence[OutboxEntry]:
+        """Up to ``limit`` due, unclaimed entries of sinks not in ``known``, claimed as above."""
 
     def mark_delivered(self, entry_id: str, *, now: float, attempts: int) -> None:
         """The receiver accepted it: it is never sent again."""
@@ -77,8 +95,8 @@ class OutboxStore(Protocol):
         error: str,
         status: int | None = None,
     ) -> None:
-        """Try again at ``next_attempt_at``; ``attempts`` so far; ``error`` (and the HTTP
-        ``status``, if any) of the last failure, which happened at ``now``."""
+        """Try again at ``next_attempt_at`` (the claim ends); ``attempts`` so far; ``error``
+        (and the HTTP ``status``, if any) of the last failure, which happened at ``now``."""
 
     def mark_failed(
         self, entry_id: str, *, now: float, attempts: int, error: str, status: int | None = None
@@ -100,15 +118,21 @@ class RunReport:
     rescheduled: list[str] = field(default_factory=list)
     failed: list[str] = field(default_factory=list)
     returned: list[str] = field(default_factory=list)
+    superseded: list[str] = field(default_factory=list)
     disabled_sinks: list[str] = field(default_factory=list)
 
 
 @dataclass(slots=True, kw_only=True)
 class DeliveryWorker:
-    """Delivers due outbox entries; :meth:`run_once` is the scheduled job.
+    """Delivers due outbox entries of ``sinks``, each sink's lanes in order
+    (:mod:`service.alerts.ordering`); :meth:`run_once` is the scheduled job.
 
+    The daemon runs one worker per sink, each on its own thread, so a slow receiver holds up
+    only its own sink. ``known_sinks``: every configured sink's name (default: ``sinks``'
+    names); entries of any other sink fail with a reason when ``fail_unconfigured``.
     ``time_budget_s``: a run starts no new request after this long; with the sinks' timeouts
-    it bounds a run, and ``lease_s`` must exceed that bound (checked).
+    it bounds a run, and ``lease_s`` must exceed that bound (checked). Within a run a lane
+    moves on as soon as its head is delivered, so a burst drains in one run.
     """
 
     unit_of_work: UnitOfWork
@@ -119,6 +143,8 @@ class DeliveryWorker:
     batch_size: int = 20
     time_budget_s: float = 30.0
     lease_s: float = 300.0
+    known_sinks: frozenset[str] | None = None
+    fail_unconfigured: bool = True
 
     def __post_init__(self) -> None:
         if self.batch_size < 1:
@@ -129,29 +155,56 @@ class DeliveryWorker:
     def run_once(self) -> RunReport:
         report = RunReport()
         started = self.clock()
-        with self.unit_of_work() as store:
-            entries = list(
-                store.claim_due(now=started, limit=self.batch_size, lease_s=self.lease_s)
-            )
-        gone: set[str] = set()
-        for entry in entries:
-            now = self.clock()
-            sink = self.sinks.get(entry.sink)
-            if entry.sink in gone:
-                # held, not dropped: it goes out if an operator re-enables the sink
-                self._give_back(entry, now, report, why="its sink is disabled (410 Gone)")
-                continue
-            if sink is None:
-                self._finish_failed(
-                    entry, now, f"no sink named {entry.sink!r} is configured", report
+        for name, sink in self.sinks.items():
+            self._run_sink(name, sink, started, report)
+        if self.fail_unconfigured:
+            known = self.known_sinks if self.known_sinks is not None else frozenset(self.sinks)
+            with self.unit_of_work() as store:
+                orphans = list(
+                    store.claim_unconfigured(
+                        known, now=self.clock(), limit=self.batch_size, lease_s=self.lease_s
+                    )
                 )
-                continue
-            if now - started >= self.time_budget_s:
-                self._give_back(entry, now, report, why="the run's time budget was spent")
-                continue
-            outcome = self._attempt(sink, entry)
-            self._record(entry, outcome, report, gone)
+            for entry in orphans:
+                self._finish_failed(
+                    entry, self.clock(), f"no sink named {entry.sink!r} is configured", report
+                )
         return report
+
+    def _claim(self, name: str, sink: Sink, report: RunReport) -> list[OutboxEntry]:
+        now = self.clock()
+        with self.unit_of_work() as store:
+            ready: list[str] = []
+            for lp in plan(store.pending(name, now=now), ordering_of(sink)):
+                took = True
+                for s in lp.superseded:
+                    if store.supersede(s.id, by=s.by, now=now):
+                        report.superseded.append(s.id)
+                    else:
+                        took = False
+                if took and lp.ready is not None:
+                    ready.append(lp.ready)
+            return list(store.claim(ready[: self.batch_size], now=now, lease_s=self.lease_s))
+
+    def _run_sink(self, name: str, sink: Sink, started: float, report: RunReport) -> None:
+        while self.clock() - started < self.time_budget_s:
+            entries = self._claim(name, sink, report)
+            if not entries:
+                return
+            moved = False
+            for entry in entries:
+                now = self.clock()
+                if name in report.disabled_sinks:
+                    # held, not dropped: it goes out if an operator re-enables the sink
+                    self._give_back(entry, now, report, why="its sink is disabled (410 Gone)")
+                    continue
+                if now - started >= self.time_budget_s:
+                    self._give_back(entry, now, report, why="the run's time budget was spent")
+                    continue
+                outcome = self._attempt(sink, entry)
+                moved |= self._record(entry, outcome, report)
+            if not moved or name in report.disabled_sinks:
+                return
 
     def _attempt(self, sink: Sink, entry: OutboxEntry) -> Outcome:
         try:
@@ -160,34 +213,38 @@ class DeliveryWorker:
             log.exception("alert sink %s raised on %s", sink.name, entry.id)
             return Outcome(kind=OutcomeKind.RETRY, detail=f"sink raised {type(e).__name__}: {e}")
 
-    def _record(
-        self, entry: OutboxEntry, outcome: Outcome, report: RunReport, gone: set[str]
-    ) -> None:
+    def _record(self, entry: OutboxEntry, outcome: Outcome, report: RunReport) -> bool:
+        """Store the outcome; True if the entry is finished (its lane may move on)."""
         now = self.clock()
         attempts = entry.attempts + 1
         if outcome.kind is OutcomeKind.DELIVERED:
             with self.unit_of_work() as store:
                 store.mark_delivered(entry.id, now=now, attempts=attempts)
             report.delivered.append(entry.id)
-        elif outcome.kind is OutcomeKind.GONE:
+            return True
+        if outcome.kind is OutcomeKind.GONE:
             log.error(
-                "alert sink %s answered 410 Gone; it is disabled until re-enabled (%s)",
+                "alert sink %s answered 410 Gone; it is disabled, its events held, until "
+                "re-enabled (POST /v1/alerts/sinks/%s/enable): %s",
+                entry.sink,
                 entry.sink,
                 outcome.detail,
             )
             with self.unit_of_work() as store:
                 store.disable_sink(entry.sink, now=now, reason=outcome.detail)
-                store.mark_failed(
+                # held with the others: a re-enabled sink gets it first, in its lane's order
+                store.reschedule(
                     entry.id,
                     now=now,
                     attempts=attempts,
+                    next_attempt_at=now,
                     error=outcome.detail,
                     status=outcome.status,
                 )
-            gone.add(entry.sink)
             report.disabled_sinks.append(entry.sink)
-            report.failed.append(entry.id)
-        elif outcome.kind is OutcomeKind.PERMANENT:
+            report.returned.append(entry.id)
+            return False
+        if outcome.kind is OutcomeKind.PERMANENT:
             log.error("alert %s refused by sink %s: %s", entry.event.id, entry.sink, outcome.detail)
             with self.unit_of_work() as store:
                 store.mark_failed(
@@ -198,33 +255,34 @@ class DeliveryWorker:
                     status=outcome.status,
                 )
             report.failed.append(entry.id)
-        else:
-            at = self.schedule.next_attempt_at(
-                created_at=entry.created_at,
-                attempts=attempts,
+            return True
+        at = self.schedule.next_attempt_at(
+            created_at=entry.created_at,
+            attempts=attempts,
+            now=now,
+            retry_after_s=outcome.retry_after_s,
+            rng=self.rng,
+        )
+        if at is None:
+            why = f"gave up after {attempts} attempts: {outcome.detail}"
+            log.error("alert %s to sink %s %s", entry.event.id, entry.sink, why)
+            with self.unit_of_work() as store:
+                store.mark_failed(
+                    entry.id, now=now, attempts=attempts, error=why, status=outcome.status
+                )
+            report.failed.append(entry.id)
+            return True
+        with self.unit_of_work() as store:
+            store.reschedule(
+                entry.id,
                 now=now,
-                retry_after_s=outcome.retry_after_s,
-                rng=self.rng,
+                attempts=attempts,
+                next_attempt_at=at,
+                error=outcome.detail,
+                status=outcome.status,
             )
-            if at is None:
-                why = f"gave up after {attempts} attempts: {outcome.detail}"
-                log.error("alert %s to sink %s %s", entry.event.id, entry.sink, why)
-                with self.unit_of_work() as store:
-                    store.mark_failed(
-                        entry.id, now=now, attempts=attempts, error=why, status=outcome.status
-                    )
-                report.failed.append(entry.id)
-            else:
-                with self.unit_of_work() as store:
-                    store.reschedule(
-                        entry.id,
-                        now=now,
-                        attempts=attempts,
-                        next_attempt_at=at,
-                        error=outcome.detail,
-                        status=outcome.status,
-                    )
-                report.rescheduled.append(entry.id)
+        report.rescheduled.append(entry.id)
+        return False
 
     def _finish_failed(self, entry: OutboxEntry, now: float, why: str, report: RunReport) -> None:
         log.error("alert %s to sink %s dropped: %s", entry.event.id, entry.sink, why)
@@ -258,6 +316,25 @@ class AlertReader(Protocol):
 RESOLVED_RESEND_S = 300.0
 
 
+def latest_states(firing: Sequence[Alert], resolved: Sequence[Alert]) -> list[Alert]:
+    """The resolved alerts worth re-sending beside ``firing``: the newest of each label set
+    (rig, camera, kind, severity) that no firing alert holds. Alertmanager keeps one alert per
+    label set, so a re-sent older resolved one would end the newer firing one."""
+    held = {_labels(a) for a in firing}
+    newest: dict[tuple[str, str | None, str, str], Alert] = {}
+    for a in resolved:
+        key = _labels(a)
+        if key in held:
+            continue
+        if key not in newest or (a.resolved_at or 0.0) >= (newest[key].resolved_at or 0.0):
+            newest[key] = a
+    return sorted(newest.values(), key=lambda a: (a.resolved_at or 0.0, a.id))
+
+
+def _labels(a: Alert) -> tuple[str, str | None, str, str]:
+    return (a.rig_id, a.camera_id, a.kind.value, a.severity.value)
+
+
 def resend_to_alertmanager(
     sinks: Mapping[str, Sink],
     reader: Callable[[], AbstractContextManager[AlertReader]],
@@ -276,7 +353,7 @@ def resend_to_alertmanager(
     now = clock()
     with reader() as r:
         firing = list(r.firing_alerts())
-        resolved = list(r.resolved_since(now - RESOLVED_RESEND_S))
+        resolved = latest_states(firing, list(r.resolved_since(now - RESOLVED_RESEND_S)))
     out: dict[str, Outcome] = {}
     for sink in targets:
         outcome = sink.resend(firing, resolved)

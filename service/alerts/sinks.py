@@ -16,11 +16,12 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from email.utils import parsedate_to_datetime
 from enum import StrEnum
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 import httpx
 
 from service.alerts.events import AlertEvent, EventType, Links, iso8601, webhook_body
+from service.alerts.ordering import Ordering
 from service.alerts.rules import Alert, AlertState, Severity
 from service.alerts.signing import WebhookSecret, signed_headers
 from service.errors import InvalidConfig
@@ -211,6 +212,9 @@ class AlertmanagerSink:
     fail before Alertmanager resolves the alert on its own. 4xx answers are permanent (the body
     was refused), 5xx are retried.
     """
+
+    #: one alert per label set, only its latest state counts (service.alerts.ordering)
+    ordering: ClassVar[Ordering] = Ordering.STATE
 
     name: str
     url: str

@@ -12,16 +12,18 @@ database never send the same entry at the same time; on SQLite the write lock se
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from contextlib import AbstractContextManager, contextmanager
+from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-from sqlalchemy import func, select, update
+from sqlalchemy import ColumnElement, and_, func, or_, select, update
 from sqlalchemy.orm import Session
 
 from service.alerts.delivery import OutboxEntry
-from service.alerts.events import AlertEvent
+from service.alerts.events import AlertEvent, EventType
+from service.alerts.ordering import Ordering, Pending, lane_of, plan
 from service.alerts.rules import Alert, AlertKind, Severity
 from service.storage.tables import Alert as AlertRow
 from service.storage.tables import AlertSink, OutboxEvent
@@ -78,6 +80,7 @@ class OutboxRepository:
                 attempts=e.attempts,
                 next_attempt_at=_dt(e.next_attempt_at),
                 disabled=False,
+                lane=lane_of(e.event.alert),
             )
             self.s.add(row)
             added.append(row)
@@ -86,26 +89,121 @@ class OutboxRepository:
 
     # the worker's side (OutboxStore) ------------------------------------------------------------
 
-    def claim_due(self, *, now: float, limit: int, lease_s: float) -> Sequence[OutboxEntry]:
-        disabled = select(AlertSink.name).where(AlertSink.disabled_at.is_not(None))
+    def _unfinished(self) -> ColumnElement[bool]:
+        return and_(OutboxEvent.delivered_at.is_(None), OutboxEvent.disabled.is_(False))
+
+    def _free(self, now: float) -> ColumnElement[bool]:
+        return or_(OutboxEvent.lease_until.is_(None), OutboxEvent.lease_until <= _dt(now))
+
+    def _sink_disabled(self, sink: str) -> bool:
+        row = self.s.get(AlertSink, sink)
+        return row is not None and row.disabled_at is not None
+
+    def pending(self, sink: str, *, now: float) -> Sequence[Pending]:
+        due = and_(self._unfinished(), OutboxEvent.next_attempt_at <= _dt(now), self._free(now))
+        any_due = self.s.scalar(
+            select(OutboxEvent.id).where(OutboxEvent.sink == sink, due).limit(1)
+        )
+        if any_due is None or self._sink_disabled(sink):
+            return []
+        rows = self.s.execute(
+            select(
+                OutboxEvent.id,
+                OutboxEvent.lane,
+                OutboxEvent.event_id,
+                OutboxEvent.alert_id,
+                OutboxEvent.event_type,
+                OutboxEvent.payload,
+                OutboxEvent.next_attempt_at,
+                OutboxEvent.lease_until,
+            )
+            .where(OutboxEvent.sink == sink, self._unfinished())
+            .order_by(OutboxEvent.id)
+        ).all()
+        t = _dt(now)
+        out = []
+        for r in rows:
+            event = AlertEvent.from_json(r.payload)
+            out.append(
+                Pending(
+                    id=str(r.id),
+                    lane=r.lane or lane_of(event.alert),
+                    event_id=r.event_id,
+                    alert_id=event.alert.id,
+                    type=EventType(r.event_type),
+                    due=r.next_attempt_at <= t,
+                    leased=r.lease_until is not None and r.lease_until > t,
+                )
+            )
+        return out
+
+    def supersede(self, entry_id: str, *, by: str, now: float) -> bool:
+        result = self.s.execute(
+            update(OutboxEvent)
+            .where(OutboxEvent.id == int(entry_id), self._unfinished(), self._free(now))
+            .values(
+                disabled=True,
+                superseded_by=by[:64],
+                last_error=f"superseded by {by} (a newer state of its alert's lane)"[
+                    :MAX_ERROR_CHARS
+                ],
+            )
+            .execution_options(synchronize_session=False)
+        )
+        self.s.flush()
+        return int(getattr(result, "rowcount", 0) or 0) == 1
+
+    def _lease(
+        self, where: ColumnElement[bool], *, now: float, limit: int, lease_s: float
+    ) -> list[OutboxEntry]:
         rows = self.s.scalars(
             select(OutboxEvent)
             .where(
-                OutboxEvent.delivered_at.is_(None),
-                OutboxEvent.disabled.is_(False),
+                where,
+                self._unfinished(),
                 OutboxEvent.next_attempt_at <= _dt(now),
-                OutboxEvent.sink.not_in(disabled),
+                self._free(now),
             )
-            .order_by(OutboxEvent.next_attempt_at, OutboxEvent.id)
+            .order_by(OutboxEvent.id)
             .limit(limit)
             .with_for_update(skip_locked=True)
         ).all()
-        entries = [_entry(r) for r in rows]
         lease_until = _dt(now + lease_s)
         for r in rows:
-            r.next_attempt_at = lease_until
+            r.lease_until = lease_until
         self.s.flush()
-        return entries
+        return [_entry(r) for r in rows]
+
+    def claim(
+        self, entry_ids: Sequence[str], *, now: float, lease_s: float
+    ) -> Sequence[OutboxEntry]:
+        if not entry_ids:
+            return []
+        ids = [int(i) for i in entry_ids]
+        return self._lease(OutboxEvent.id.in_(ids), now=now, limit=len(ids), lease_s=lease_s)
+
+    def claim_unconfigured(
+        self, known: Collection[str], *, now: float, limit: int, lease_s: float
+    ) -> Sequence[OutboxEntry]:
+        return self._lease(
+            OutboxEvent.sink.not_in(sorted(known)), now=now, limit=limit, lease_s=lease_s
+        )
+
+    def claim_due(self, *, now: float, limit: int, lease_s: float) -> Sequence[OutboxEntry]:
+        """Due heads of every enabled sink's lanes, claimed (what one worker for all sinks
+        would take; tests and tools)."""
+        sinks = self.s.scalars(
+            select(OutboxEvent.sink).where(self._unfinished()).distinct().order_by(OutboxEvent.sink)
+        ).all()
+        out: list[OutboxEntry] = []
+        for sink in sinks:
+            heads = [
+                lp.ready
+                for lp in plan(self.pending(sink, now=now), Ordering.EVENTS)
+                if lp.ready is not None and not lp.superseded
+            ]
+            out += self.claim(heads[: max(0, limit - len(out))], now=now, lease_s=lease_s)
+        return out
 
     def _row(self, entry_id: str) -> OutboxEvent:
         row = self.s.get(OutboxEvent, int(entry_id))
@@ -113,11 +211,27 @@ class OutboxRepository:
             raise KeyError(f"no outbox entry {entry_id}")
         return row
 
+    def _sink_row(self, sink: str) -> AlertSink:
+        row = self.s.get(AlertSink, sink)
+        if row is None:
+            self.s.execute(_insert_ignore(self.s, sink))
+            row = self.s.get(AlertSink, sink)
+            assert row is not None
+        return row
+
+    def _note_error(self, sink: str, now: float, error: str, status: int | None) -> None:
+        row = self._sink_row(sink)
+        row.last_error = error[:MAX_ERROR_CHARS]
+        row.last_status = status
+        row.last_error_at = _dt(now)
+
     def mark_delivered(self, entry_id: str, *, now: float, attempts: int) -> None:
         row = self._row(entry_id)
         row.attempts = attempts
         row.delivered_at = row.last_attempt_at = _dt(now)
         row.last_error = None
+        row.lease_until = None
+        self._sink_row(row.sink).last_delivered_at = _dt(now)
         self.s.flush()
 
     def reschedule(
@@ -133,10 +247,12 @@ class OutboxRepository:
         row = self._row(entry_id)
         if attempts > row.attempts:
             row.last_attempt_at = _dt(now)
+            self._note_error(row.sink, now, error, status)
         row.attempts = attempts
         row.next_attempt_at = _dt(next_attempt_at)
         row.last_error = error[:MAX_ERROR_CHARS]
         row.last_status = status
+        row.lease_until = None
         self.s.flush()
 
     def mark_failed(
@@ -145,17 +261,16 @@ class OutboxRepository:
         row = self._row(entry_id)
         if attempts > row.attempts:
             row.last_attempt_at = _dt(now)
+        self._note_error(row.sink, now, error, status)
         row.attempts = attempts
         row.disabled = True
         row.last_error = error[:MAX_ERROR_CHARS]
         row.last_status = status
+        row.lease_until = None
         self.s.flush()
 
     def disable_sink(self, sink: str, *, now: float, reason: str) -> None:
-        row = self.s.get(AlertSink, sink)
-        if row is None:
-            row = AlertSink(name=sink)
-            self.s.add(row)
+        row = self._sink_row(sink)
         row.disabled_at = _dt(now)
         row.reason = reason[:MAX_ERROR_CHARS]
         self.s.flush()
@@ -167,32 +282,88 @@ class OutboxRepository:
         rows = self.s.scalars(select(AlertSink).where(AlertSink.disabled_at.is_not(None)))
         return {r.name: r.reason or "" for r in rows}
 
+    def sink_states(self, names: Sequence[str]) -> list[SinkState]:
+        """What operators see of each named sink: enabled or not, held events, last error."""
+        held = dict(
+            self.s.execute(
+                select(OutboxEvent.sink, func.count(OutboxEvent.id))
+                .where(OutboxEvent.sink.in_(list(names)), self._unfinished())
+                .group_by(OutboxEvent.sink)
+            ).all()
+        )
+        rows = {
+            r.name: r
+            for r in self.s.scalars(select(AlertSink).where(AlertSink.name.in_(list(names))))
+        }
+        out = []
+        for name in names:
+            r = rows.get(name)
+            out.append(
+                SinkState(
+                    name=name,
+                    held=int(held.get(name, 0)),
+                    disabled_at=None if r is None else r.disabled_at,
+                    disabled_reason=None if r is None else r.reason,
+                    last_error=None if r is None else r.last_error,
+                    last_status=None if r is None else r.last_status,
+                    last_error_at=None if r is None else r.last_error_at,
+                    last_delivered_at=None if r is None else r.last_delivered_at,
+                )
+            )
+        return out
+
     def enable_sink(self, sink: str, *, now: float) -> int:
-        """Re-enable a sink; its pending entries are due at once. Returns how many are pending."""
+        """Re-enable a disabled sink: its held entries are due at once (delivered in their
+        lanes' order). Returns how many are held; an enabled sink is left as it is."""
         row = self.s.get(AlertSink, sink)
-        if row is not None:
-            row.disabled_at = None
-            row.reason = None
+        held = and_(OutboxEvent.sink == sink, self._unfinished())
+        if row is None or row.disabled_at is None:
+            return int(self.s.scalar(select(func.count(OutboxEvent.id)).where(held)) or 0)
+        row.disabled_at = None
+        row.reason = None
         result = self.s.execute(
             update(OutboxEvent)
-            .where(
-                OutboxEvent.sink == sink,
-                OutboxEvent.delivered_at.is_(None),
-                OutboxEvent.disabled.is_(False),
-            )
+            .where(held)
             .values(next_attempt_at=_dt(now))
+            .execution_options(synchronize_session=False)
         )
         self.s.flush()
         return int(getattr(result, "rowcount", 0) or 0)
 
     def pending_count(self) -> int:
         """Entries still to deliver (for /metrics and the status page)."""
-        n = self.s.scalar(
-            select(func.count(OutboxEvent.id)).where(
-                OutboxEvent.delivered_at.is_(None), OutboxEvent.disabled.is_(False)
-            )
-        )
+        n = self.s.scalar(select(func.count(OutboxEvent.id)).where(self._unfinished()))
         return int(n or 0)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class SinkState:
+    """One sink as ``GET /v1/alerts/sinks`` shows it (times aware UTC)."""
+
+    name: str
+    held: int
+    disabled_at: datetime | None
+    disabled_reason: str | None
+    last_error: str | None
+    last_status: int | None
+    last_error_at: datetime | None
+    last_delivered_at: datetime | None
+
+    @property
+    def enabled(self) -> bool:
+        return self.disabled_at is None
+
+
+def _insert_ignore(session: Session, sink: str) -> Any:
+    """``INSERT ... ON CONFLICT DO NOTHING`` of a sink's row (two daemons may race to it)."""
+    dialect = session.get_bind().dialect.name
+    if dialect == "postgresql":
+        from sqlalchemy.dialects.postgresql import insert as pg_insert
+
+        return pg_insert(AlertSink).values(name=sink).on_conflict_do_nothing()
+    from sqlalchemy.dialects.sqlite import insert as sqlite_insert
+
+    return sqlite_insert(AlertSink).values(name=sink).on_conflict_do_nothing()
 
 
 def alert_of(row: AlertRow) -> Alert:

@@ -325,6 +325,7 @@ class OutboxEvent(Base):
     __table_args__ = (
         UniqueConstraint("event_id", "sink"),
         Index("ix_alert_outbox_due", "delivered_at", "disabled", "next_attempt_at"),
+        Index("ix_alert_outbox_pending", "sink", "delivered_at", "disabled", "lane"),
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
@@ -343,6 +344,12 @@ class OutboxEvent(Base):
     last_error: Mapped[str | None] = mapped_column(Text, nullable=True)
     delivered_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     disabled: Mapped[bool] = mapped_column(Boolean, default=False)
+    #: ``<rig>/<camera or empty>/<kind>``: events of one lane reach a sink in order (0006)
+    lane: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    #: claimed by a delivery run until then (in flight); None when not claimed
+    lease_until: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    #: the newer event of its lane that made this one moot (never sent; ``disabled`` too)
+    superseded_by: Mapped[str | None] = mapped_column(String(64), nullable=True)
 
 
 class AlertSink(Base):
@@ -353,6 +360,11 @@ class AlertSink(Base):
     name: Mapped[str] = mapped_column(String(64), primary_key=True)
     disabled_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
     reason: Mapped[str | None] = mapped_column(Text, nullable=True)
+    #: the last failed attempt to this sink (0006)
+    last_error: Mapped[str | None] = mapped_column(Text, nullable=True)
+    last_status: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    last_error_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
+    last_delivered_at: Mapped[datetime | None] = mapped_column(UTCDateTime(), nullable=True)
 
 
 class RecalibrationRun(Base):

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Collection, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 from service.alerts.delivery import OutboxEntry
+from service.alerts.ordering import Pending
 
 
 class FakeClock:
@@ -26,9 +27,10 @@ class FakeClock:
 @dataclass
 class Row:
     entry: OutboxEntry
-    state: str = "pending"  # pending | delivered | failed
+    state: str = "pending"  # pending | delivered | failed | superseded
     last_error: str = ""
     delivered_at: float | None = None
+    leased_until: float | None = None
 
 
 @dataclass
@@ -43,26 +45,56 @@ class InMemoryOutbox:
         for e in entries:
             self.rows.setdefault(e.id, Row(entry=e))
 
-    def claim_due(self, *, now: float, limit: int, lease_s: float) -> Sequence[OutboxEntry]:
-        due = sorted(
-            (
-                r
-                for r in self.rows.values()
-                if r.state == "pending"
-                and r.entry.next_attempt_at <= now
-                and r.entry.sink not in self.disabled
-            ),
-            key=lambda r: (r.entry.next_attempt_at, r.entry.created_at, r.entry.id),
-        )[:limit]
+    def _free(self, r: Row, now: float) -> bool:
+        return r.leased_until is None or r.leased_until <= now
+
+    def pending(self, sink: str, *, now: float) -> Sequence[Pending]:
+        if sink in self.disabled:
+            return []
+        return [
+            Pending.of(
+                r.entry.id,
+                r.entry.event,
+                due=r.entry.next_attempt_at <= now,
+                leased=not self._free(r, now),
+            )
+            for r in self.rows.values()
+            if r.state == "pending" and r.entry.sink == sink
+        ]
+
+    def supersede(self, entry_id: str, *, by: str, now: float) -> bool:
+        r = self.rows[entry_id]
+        if r.state != "pending" or not self._free(r, now):
+            return False
+        r.state, r.last_error = "superseded", f"superseded by {by}"
+        return True
+
+    def _lease(self, rows: Iterable[Row], now: float, lease_s: float) -> list[OutboxEntry]:
         out = []
-        for r in due:
-            out.append(r.entry)
-            r.entry = dataclasses.replace(r.entry, next_attempt_at=now + lease_s)
+        for r in rows:
+            if r.state == "pending" and r.entry.next_attempt_at <= now and self._free(r, now):
+                r.leased_until = now + lease_s
+                out.append(r.entry)
         return out
+
+    def claim(
+        self, entry_ids: Sequence[str], *, now: float, lease_s: float
+    ) -> Sequence[OutboxEntry]:
+        return self._lease((self.rows[i] for i in entry_ids), now, lease_s)
+
+    def claim_unconfigured(
+        self, known: Collection[str], *, now: float, limit: int, lease_s: float
+    ) -> Sequence[OutboxEntry]:
+        rows = [r for r in self.rows.values() if r.entry.sink not in known]
+        return self._lease(rows, now, lease_s)[:limit]
+
+    def claim_due(self, *, now: float, limit: int, lease_s: float) -> Sequence[OutboxEntry]:
+        """Every due, unclaimed entry regardless of order (what a run that died had taken)."""
+        return self._lease(list(self.rows.values()), now, lease_s)[:limit]
 
     def mark_delivered(self, entry_id: str, *, now: float, attempts: int) -> None:
         r = self.rows[entry_id]
-        r.state, r.delivered_at = "delivered", now
+        r.state, r.delivered_at, r.leased_until = "delivered", now, None
         r.entry = dataclasses.replace(r.entry, attempts=attempts)
 
     def reschedule(
@@ -77,13 +109,13 @@ class InMemoryOutbox:
     ) -> None:
         r = self.rows[entry_id]
         r.entry = dataclasses.replace(r.entry, attempts=attempts, next_attempt_at=next_attempt_at)
-        r.last_error = error
+        r.last_error, r.leased_until = error, None
 
     def mark_failed(
         self, entry_id: str, *, now: float, attempts: int, error: str, status: int | None = None
     ) -> None:
         r = self.rows[entry_id]
-        r.state, r.last_error = "failed", error
+        r.state, r.last_error, r.leased_until = "failed", error, None
         r.entry = dataclasses.replace(r.entry, attempts=attempts)
 
     def disable_sink(self, sink: str, *, now: float, reason: str) -> None:

@@ -38,11 +38,11 @@ SECRET = "whsec_" + base64.b64encode(bytes(range(100, 132))).decode()
 LINKS = Links(base_url="http://calwatch:8080")
 
 
-def event(alert_id: str = "al-1", **kw: Any) -> AlertEvent:
+def event(alert_id: str = "al-1", camera_id: str = "overhead", **kw: Any) -> AlertEvent:
     a = Alert(
         id=alert_id,
         rig_id="arm-1",
-        camera_id="overhead",
+        camera_id=camera_id,
         kind=AlertKind.FIXED_TAG_DRIFT,
         severity=Severity.WARNING,
         summary="drift 2.6 mm",
@@ -214,9 +214,10 @@ def test_410_disables_the_sink_and_others_go_on(caplog: pytest.LogCaptureFixture
     assert len(gone_calls) == 1  # the first 410 stops the rest of that sink
     assert sorted(ok_calls) == ["a.firing", "b.firing", "c.firing"]
     assert report.disabled_sinks == ["dead"] and "dead" in outbox.disabled
-    assert outbox.state_of("a.firing:dead") == "failed"
-    # the others are held for the sink, not attempted and not dropped
-    assert [outbox.rows[f"{x}.firing:dead"].entry.attempts for x in "bc"] == [0, 0]
+    # the one that met the 410 is held with the others (a re-enabled sink gets it first);
+    # the others are held, not attempted and not dropped
+    assert outbox.state_of("a.firing:dead") == "pending"
+    assert [outbox.rows[f"{x}.firing:dead"].entry.attempts for x in "abc"] == [1, 0, 0]
     assert all(outbox.state_of(f"{x}.firing:dead") == "pending" for x in "bc")
     assert any("410 Gone" in r.getMessage() and r.levelno == logging.ERROR for r in caplog.records)
     # new events for a disabled sink are never claimed
@@ -344,7 +345,10 @@ def test_a_hanging_receiver_costs_bounded_time_and_no_open_transaction() -> None
             clock=time.time,
         )
         outbox = InMemoryOutbox()
-        outbox.add(entries_for([event(f"al-{i}") for i in range(6)], ["wh"], time.time()))
+        # six cameras: six lanes, each due at once (one lane would send its events one by one)
+        outbox.add(
+            entries_for([event(f"al-{i}", f"cam-{i}") for i in range(6)], ["wh"], time.time())
+        )
         in_request = threading.Event()
         overlaps: list[str] = []
 
@@ -417,14 +421,19 @@ def test_alertmanager_resend_sends_firing_and_recently_resolved() -> None:
     fire = event("f").alert
     start = clock() - 900
     old = dataclasses.replace(event("old").alert, started_at=start, resolved_at=clock() - 600)
-    recent = dataclasses.replace(event("new").alert, started_at=start, resolved_at=clock() - 60)
+    recent = dataclasses.replace(
+        event("new", "wrist").alert, started_at=start, resolved_at=clock() - 60
+    )
+    # an older alert of the firing one's labels, resolved a minute ago: never re-sent beside it
+    # (Alertmanager keeps one alert per label set; it would end the firing one)
+    shadow = dataclasses.replace(event("older").alert, started_at=start, resolved_at=clock() - 50)
 
     class Reader:
         def firing_alerts(self) -> list[Alert]:
             return [fire]
 
         def resolved_since(self, t: float) -> list[Alert]:
-            return [a for a in (old, recent) if (a.resolved_at or 0) >= t]
+            return [a for a in (old, recent, shadow) if (a.resolved_at or 0) >= t]
 
     @contextlib.contextmanager
     def reader() -> Iterator[Reader]:
@@ -433,6 +442,7 @@ def test_alertmanager_resend_sends_firing_and_recently_resolved() -> None:
     out = resend_to_alertmanager({"am": sink, "log": RaisingSink()}, reader, clock)
     assert out["am"].kind is OutcomeKind.DELIVERED
     assert len(bodies[0]) == 2  # the one resolved 10 min ago is no longer re-sent
+    assert [a["labels"]["camera"] for a in bodies[0]] == ["overhead", "wrist"]
     assert bodies[0][0]["endsAt"] > iso8601(clock())  # firing: valid into the future
     assert bodies[0][1]["endsAt"] == iso8601(clock() - 60)  # resolved: ends when it resolved
     assert resend_to_alertmanager({"am": sink}, reader, clock, disabled=["am"]) == {}

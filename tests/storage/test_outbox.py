@@ -21,11 +21,11 @@ from service.storage.tables import OutboxEvent
 SECRET = "whsec_" + base64.b64encode(bytes(range(32))).decode()
 
 
-def event(alert_id: str = "a1") -> AlertEvent:
+def event(alert_id: str = "a1", camera_id: str = "overhead") -> AlertEvent:
     alert = Alert(
         id=alert_id,
         rig_id="arm-1",
-        camera_id="overhead",
+        camera_id=camera_id,
         kind=AlertKind.FIXED_TAG_DRIFT,
         severity=Severity.WARNING,
         summary="drift 2.6 mm",
@@ -112,11 +112,16 @@ def test_retries_are_recorded_and_survive_a_restart(migrated_db: Database) -> No
 def test_a_claim_is_a_lease(migrated_db: Database) -> None:
     db = migrated_db
     with db.write() as uow:
-        OutboxRepository(uow.session).add(entries_for([event("a"), event("b")], ["wh"], db.clock()))
+        # two cameras: two lanes (within one lane only the oldest is ever claimed)
+        OutboxRepository(uow.session).add(
+            entries_for([event("a", "overhead"), event("b", "side")], ["wh"], db.clock())
+        )
     with db.write() as uow:
         claimed = OutboxRepository(uow.session).claim_due(now=db.clock(), limit=1, lease_s=120.0)
         assert [e.event.id for e in claimed] == ["a.firing"]
-        assert claimed[0].event == event("a")  # the event round-trips through the payload column
+        assert claimed[0].event == event(
+            "a", "overhead"
+        )  # the event round-trips through the payload column
     with db.write() as uow:
         repo = OutboxRepository(uow.session)
         assert [e.event.id for e in repo.claim_due(now=db.clock(), limit=10, lease_s=120.0)] == [
@@ -142,12 +147,13 @@ def test_410_disables_the_sink_until_re_enabled(migrated_db: Database) -> None:
     with db.read() as uow:
         repo = OutboxRepository(uow.session)
         assert "410" in repo.disabled_sinks()["wh"]
-        assert repo.pending_count() == 1  # b is held, not dropped
+        assert repo.pending_count() == 2  # a (which met the 410) and b are held, not dropped
     clock.advance(60.0)
     assert worker.run_once().delivered == []
     with db.write() as uow:
-        assert OutboxRepository(uow.session).enable_sink("wh", now=clock()) == 1
-    assert len(worker.run_once().delivered) == 1 and seen == ["a.firing", "b.firing"]
+        assert OutboxRepository(uow.session).enable_sink("wh", now=clock()) == 2
+    assert len(worker.run_once().delivered) == 2  # in their lane's order
+    assert seen == ["a.firing", "a.firing", "b.firing"]
 
 
 def test_two_daemons_on_postgresql_never_claim_the_same_entry(migrated_db: Database) -> None:
@@ -156,7 +162,7 @@ def test_two_daemons_on_postgresql_never_claim_the_same_entry(migrated_db: Datab
         pytest.skip("SQLite serialises writers with its lock; skip-locked claims are PostgreSQL's")
     with db.write() as uow:
         OutboxRepository(uow.session).add(
-            entries_for([event(f"e{i}") for i in range(4)], ["wh"], db.clock())
+            entries_for([event(f"e{i}", f"cam-{i}") for i in range(4)], ["wh"], db.clock())
         )
     with db.write() as first:
         mine = OutboxRepository(first.session).claim_due(now=db.clock(), limit=2, lease_s=60.0)

@@ -5,6 +5,7 @@ fast as four clients can, and the process is killed with SIGKILL right after the
 acknowledgement, while some frames still wait in the queue (the test checks that in the
 database the dead process left). After a restart every acknowledged frame is detected and the
 episode analysed. Waiting on the real process is bounded polling: there is no clock to inject.
+On SQLite and PostgreSQL (``db_url``, tests/conftest.py; PostgreSQL skips when it does not answer).
 """
 
 from __future__ import annotations
@@ -12,7 +13,6 @@ from __future__ import annotations
 import os
 import signal
 import socket
-import sqlite3
 import subprocess
 import sys
 import time
@@ -25,6 +25,7 @@ import httpx
 import numpy as np
 import yaml
 from ingest_rig import RIG, TIME_BASE_S, auth, calibration_body, fixed_png, multipart, settings
+from sqlalchemy import create_engine, text
 
 CALWATCH = Path(sys.executable).parent / "calwatch"
 N_FRAMES = 24
@@ -63,8 +64,19 @@ def _server(config: Path, port: int, log: Path) -> Iterator[subprocess.Popen[byt
             proc.wait(10)
 
 
-def test_queued_frames_survive_kill_9_and_are_analysed_after_restart(tmp_path: Path) -> None:
-    s = settings(tmp_path, monitoring={"sample_hz": 1000}, workers=1)
+def _scalars(db_url: str, sql: str) -> list[object]:
+    eng = create_engine(db_url)
+    try:
+        with eng.connect() as c:
+            return list(c.execute(text(sql)).scalars())
+    finally:
+        eng.dispose()
+
+
+def test_queued_frames_survive_kill_9_and_are_analysed_after_restart(
+    tmp_path: Path, db_url: str
+) -> None:
+    s = settings(tmp_path, db_url, monitoring={"sample_hz": 1000}, workers=1)
     config = tmp_path / "calwatch.yaml"
     config.write_text(yaml.safe_dump(s.model_dump(mode="json")))
     port = _port()
@@ -113,12 +125,8 @@ def test_queued_frames_survive_kill_9_and_are_analysed_after_restart(tmp_path: P
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait(10)
 
-    db_path = s.database_url.removeprefix("sqlite:///")
-    with sqlite3.connect(db_path) as conn:
-        queued_at_kill = conn.execute(
-            "SELECT count(*) FROM frames WHERE status = 'queued'"
-        ).fetchone()[0]
-        uids = {u for (u,) in conn.execute("SELECT frame_uid FROM frames")}
+    queued_at_kill = _scalars(db_url, "SELECT count(*) FROM frames WHERE status = 'queued'")[0]
+    uids = set(_scalars(db_url, "SELECT frame_uid FROM frames"))
     assert uids == set(acked)  # every acknowledged frame has its row
     assert queued_at_kill > 0, "all frames were processed before the kill; the test proves nothing"
 
@@ -131,9 +139,8 @@ def test_queued_frames_survive_kill_9_and_are_analysed_after_restart(tmp_path: P
             assert time.monotonic() < deadline, f"not analysed after the restart: {ep}"
             time.sleep(0.1)
     assert ep["status"] == "ok", ep
-    with sqlite3.connect(db_path) as conn:
-        left = conn.execute("SELECT count(*) FROM frames WHERE status = 'queued'").fetchone()[0]
-        n_det = conn.execute("SELECT count(*) FROM detections").fetchone()[0]
+    left = _scalars(db_url, "SELECT count(*) FROM frames WHERE status = 'queued'")[0]
+    n_det = _scalars(db_url, "SELECT count(*) FROM detections")[0]
     assert left == 0 and n_det == N_FRAMES
     drift = {m["kind"]: m for m in ep["metrics"]}["fixed_tag_drift_mm"]
     assert drift["n_samples"] == N_FRAMES and np.isfinite(drift["value"])

@@ -13,7 +13,8 @@ restart on the same database and spool:
   kind), its sample count that of the frames the database holds for it;
 - the spool holds only files that rows reference (no orphan of a half-written upload).
 
-Database: PostgreSQL when the local server answers, else SQLite.
+Database: SQLite and PostgreSQL (``db_url``, tests/conftest.py; the PostgreSQL case skips with
+the reason when the local server does not answer).
 """
 
 from __future__ import annotations
@@ -31,16 +32,6 @@ N_CLIENTS = 3
 ANALYSED = ("ok", "flagged", "insufficient_data")
 
 
-@pytest.fixture
-def kill_db_url(tmp_path: Path) -> object:
-    if rh.pg_available():
-        url = rh.create_pg_database("calwatch_kill")
-        yield url
-        rh.drop_pg_database(url)
-    else:
-        yield f"sqlite:///{tmp_path}/calwatch.db"
-
-
 def _q(db_url: str, sql: str) -> list[tuple]:
     eng = create_engine(db_url)
     try:
@@ -52,9 +43,8 @@ def _q(db_url: str, sql: str) -> list[tuple]:
 
 @pytest.mark.timeout(150)
 def test_kill_9_mid_ingest_and_analysis_loses_nothing_acknowledged(
-    kill_db_url: str, tmp_path: Path
+    db_url: str, tmp_path: Path
 ) -> None:
-    db_url = kill_db_url
     pngs = rh.rendered_pngs(n=3)["fixed"]
     cfg = rh.write_config(
         tmp_path / "calwatch.yaml",

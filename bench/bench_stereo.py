@@ -8,9 +8,9 @@ against the rendered corner noise (rms of detected - true), and the RMS error ov
 against the RMS reported 1-sigma (translation and rotation norms; 1.0 = honest, 1/1.5..1.5
 wanted).
 
-Real: every stereo set found (``../shared/data/real/opencv_chessboard_stereo``; sets under
-``tests/data/real`` with left/right pairs are listed in ``REAL_SETS`` as they are added), each
-camera calibrated on its own images (pinhole), then stereo. The reported 1-sigma against the
+Real: every stereo set of ``tests/calibration/stereo_real`` (``SETS``: OpenCV's sample pairs
+at 25 mm, the same pairs as Bouguet's example at 30 mm with his published result, the ROS
+fisheye pair with its published intrinsics and rectification). The reported 1-sigma against the
 delete-d jackknife spread for d = 2 and 3 over every subset of pairs left out
 ((n - d) / (d C(n, d)) sum (theta_s - mean)^2), which the solver itself does not compute (it
 leaves one out): within x2 wanted.
@@ -21,7 +21,6 @@ from __future__ import annotations
 import itertools
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "calibration"))
 
+from stereo_real import SETS  # noqa: E402
 from stereo_sim import render_pairs  # noqa: E402
 
 from service.calibration.stereo import StereoResult, stereo_calibrate  # noqa: E402
@@ -129,82 +129,54 @@ def _delete_d_sigma(
     return float(np.sqrt(var[:3].sum())) * 1000, float(np.degrees(np.sqrt(var[3:].sum())))
 
 
-Loaded = tuple[CameraModel, CameraModel, list[Any], CharucoSpec]
+def _against_published_rotation(r: StereoResult) -> list[dict[str, Any]]:
+    """The ROS fisheye pair: rotation and baseline direction from its published rectification
+    (R_right_left = R2^T R1, T along R2^T x; its length is in an unrecorded unit)."""
+    import json
+
+    from service.geometry import rotation_angle_rad
+
+    exp = json.loads((ROS_FISHEYE / "expected.json").read_text())
+    R1, R2 = np.array(exp["R1_left"]), np.array(exp["R2_right"])
+    R_rl = R2.T @ R1
+    t_rl = R2.T @ np.array([exp["Tx_rectified"], 0.0, 0.0])
+    T_rl = np.linalg.inv(r.T_left_right)
+    b = "stereo/real/ros_fisheye_stereo"
+    dr = float(np.degrees(rotation_angle_rad(T_rl[:3, :3], R_rl)))
+    u = T_rl[:3, 3] / np.linalg.norm(T_rl[:3, 3])
+    v = t_rl / np.linalg.norm(t_rl)
+    da = float(np.degrees(np.arccos(np.clip(u @ v, -1.0, 1.0))))
+    return [
+        _row(b, "rotation - published", round(dr, 4), "deg", "published from 46 pairs"),
+        _row(
+            b,
+            "(rotation - published) / reported 1-sigma",
+            round(dr / r.sigma_rotation_deg, 3),
+            "ratio",
+            "published sigma unknown",
+        ),
+        _row(b, "baseline direction - published", round(da, 4), "deg"),
+    ]
 
 
-def _chessboard_pairs(d: Path, names: list[str], square_m: float) -> Loaded | None:
-    """OpenCV's / Bouguet's sample pairs ``left<NN>.jpg``, ``right<NN>.jpg``: 9x6 inner corners
-    (the corner ids of a 10x7 ChArUco board), each camera calibrated on its own images."""
-    import cv2
-
-    from service.calibration.intrinsics import IntrinsicsConfig, calibrate_intrinsics
-    from service.vision.charuco import CharucoFrames
-
-    if not d.is_dir():
-        return None
-    spec = CharucoSpec(
-        squares_x=10,
-        squares_y=7,
-        square_length_m=square_m,
-        marker_length_m=square_m / 2,
-        dictionary="DICT_4X4_50",
-    )
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.1)
-
-    def detect(path: Path) -> CharucoDetection:
-        g = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        ok, c = cv2.findChessboardCorners(g, (9, 6))
-        if not ok:
-            raise RuntimeError(f"no chessboard in {path}")
-        c = cv2.cornerSubPix(g, c, (5, 5), (-1, -1), crit)
-        return CharucoDetection(
-            ids=np.arange(54), corners_px=c.reshape(-1, 2), n_markers=0, image_size=(640, 480)
-        )
-
-    sides = []
-    for side in ("left", "right"):
-        dets = [detect(d / f"{side}{n}.jpg") for n in names]
-        frames = CharucoFrames(
-            indices=tuple(range(len(dets))),
-            names=tuple(names),
-            detections=tuple(dets),
-            dropped=(),
-            image_size=(640, 480),
-        )
-        cal = calibrate_intrinsics(
-            frames, spec, "pinhole", config=IntrinsicsConfig(outlier_floor_px=10.0)
-        )
-        sides.append((cal.camera, dets))
-        _COVS[d.name + side] = cal.covariance
-    return sides[0][0], sides[1][0], list(zip(sides[0][1], sides[1][1], strict=True)), spec
-
-
-#: each camera's intrinsics covariance, by set directory name + side (filled by the loader)
-_COVS: dict[str, Any] = {}
-_NAMES = [f"{i:02d}" for i in [*range(1, 10), *range(11, 15)]]
+ROS_FISHEYE = ROOT / "tests" / "data" / "real" / "ros_fisheye_stereo"
 BOUGUET = ROOT / "tests" / "data" / "real" / "bouguet_stereo_example5"
 
 
-#: real stereo sets: name -> loader (left, right, pairs, spec) or None when absent
-REAL_SETS: dict[str, Callable[[], Loaded | None]] = {
-    # the print's square is undocumented: 25 mm as the sample's left_intrinsics.yml records it
-    "opencv_chessboard_stereo": lambda: _chessboard_pairs(
-        SHARED / "opencv_chessboard_stereo", _NAMES, 0.025
-    ),
-    # the same 13 pairs (byte-identical), Bouguet's 30 mm squares and his published result
-    "bouguet_stereo_example5": lambda: _chessboard_pairs(BOUGUET, _NAMES, 0.030),
-}
-
-
 def _real(name: str, quick: bool) -> list[dict[str, Any]]:
-    loaded = REAL_SETS[name]()
+    loaded = SETS[name]()
     b = f"stereo/real/{name}"
     if loaded is None:
         return [_row(b, "skipped", 0, "", "data set absent")]
-    left, right, pairs, spec = loaded
+    left, right, pairs, spec = loaded.left, loaded.right, loaded.pairs, loaded.spec
     r = stereo_calibrate(left, right, pairs, spec)
+    unit_note = (
+        "; the square is 1 unit (not recorded): mm are 1/1000 of a square"
+        if name == "ros_fisheye_stereo"
+        else ""
+    )
     rows = [
-        _row(b, "baseline", round(r.baseline_m * 1000, 3), "mm", f"{r.n_pairs} pairs"),
+        _row(b, "baseline", round(r.baseline_m * 1000, 3), "mm", f"{r.n_pairs} pairs{unit_note}"),
         _row(b, "rms", round(r.rms_px, 4), "px"),
         _row(b, "reported 1-sigma translation", round(r.sigma_translation_mm, 4), "mm"),
         _row(b, "reported 1-sigma rotation", round(r.sigma_rotation_deg, 5), "deg"),
@@ -228,23 +200,25 @@ def _real(name: str, quick: bool) -> list[dict[str, Any]]:
             f"tolerance {r.square.tolerance:.4f}",
         ),
     ]
-    covs = (_COVS.get(name + "left"), _COVS.get(name + "right"))
-    ri = stereo_calibrate(left, right, pairs, spec, intrinsics_cov=covs)
-    rows += [
-        _row(
-            b,
-            "with the intrinsics' covariance: 1-sigma translation",
-            round(ri.sigma_translation_mm, 4),
-            "mm",
-            "intrinsics from the same 13 views, propagated",
-        ),
-        _row(
-            b,
-            "with the intrinsics' covariance: 1-sigma rotation",
-            round(ri.sigma_rotation_deg, 5),
-            "deg",
-        ),
-    ]
+    if loaded.covariances != (None, None):
+        ri = stereo_calibrate(left, right, pairs, spec, intrinsics_cov=loaded.covariances)
+        rows += [
+            _row(
+                b,
+                "with the intrinsics' covariance: 1-sigma translation",
+                round(ri.sigma_translation_mm, 4),
+                "mm",
+                "intrinsics from the same 13 views, propagated",
+            ),
+            _row(
+                b,
+                "with the intrinsics' covariance: 1-sigma rotation",
+                round(ri.sigma_rotation_deg, 5),
+                "deg",
+            ),
+        ]
+    if name == "ros_fisheye_stereo":
+        rows.extend(_against_published_rotation(r))
     if name == "bouguet_stereo_example5":
         rows.extend(_against_published(r))
     for d in (2,) if quick else (2, 3):
@@ -318,7 +292,7 @@ def run(quick: bool = False) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     for lm, rm in MODEL_PAIRS:
         rows.extend(_simulated(lm, rm, seeds))
-    for name in REAL_SETS:
+    for name in SETS:
         rows.extend(_real(name, quick))
     return rows
 

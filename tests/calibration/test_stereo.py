@@ -1,8 +1,9 @@
 """Stereo for every model pair, the square-length check's own tolerance, honest 1-sigma.
 
 Rendered pairs (``stereo_sim``: a 6 cm pair at 640x360, 12 pairs, exact intrinsics), the real
-OpenCV sample pairs (``../shared/data/real/opencv_chessboard_stereo``) and the same pairs as
-Bouguet's stereo example with his published result (``tests/data/real/bouguet_stereo_example5``).
+OpenCV sample pairs (``../shared/data/real/opencv_chessboard_stereo``), the same pairs as
+Bouguet's stereo example with his published result (``tests/data/real/bouguet_stereo_example5``)
+and the ROS fisheye pair (``tests/data/real/ros_fisheye_stereo``), loaded by ``stereo_real``.
 """
 
 from __future__ import annotations
@@ -10,23 +11,18 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
-from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from stereo_real import DATA, SETS, StereoSet
 from stereo_sim import RenderedPairs, render_pairs
 
 from service.calibration.stereo import stereo_calibrate
 from service.calibration.stereo_check import square_length_check
 from service.calibration.stereo_solve import pose_delta
 from service.errors import BadInput
-from service.geometry import invert, make_T
-from service.vision.charuco import CharucoDetection, CharucoFrames
-from service.vision.targets import CharucoSpec
-
-REAL = Path(__file__).resolve().parents[3] / "shared" / "data" / "real"
-CHESS = REAL / "opencv_chessboard_stereo"
+from service.geometry import invert, make_T, rotation_angle_rad
 
 MODEL_PAIRS = [
     ("pinhole", "pinhole"),
@@ -150,69 +146,46 @@ def test_reported_sigma_matches_the_spread_over_seeds() -> None:
     assert np.all(ratio > 1 / 1.5) and np.all(ratio < 1.5), ratio
 
 
-def _chessboard(path: Path) -> CharucoDetection:
-    g = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    ok, c = cv2.findChessboardCorners(g, (9, 6))
-    assert ok, path
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.1)
-    c = cv2.cornerSubPix(g, c, (5, 5), (-1, -1), crit)
-    return CharucoDetection(
-        ids=np.arange(54), corners_px=c.reshape(-1, 2), n_markers=0, image_size=(640, 480)
-    )
+def _delete_d_sigma(st: StereoSet, full: np.ndarray, d: int, step: int = 1) -> tuple[float, float]:
+    """Delete-d jackknife 1-sigma (translation norm mm, rotation norm deg) over every
+    ``step``-th subset of pairs left out."""
+    n = len(st.pairs)
+    deltas = []
+    for out in list(itertools.combinations(range(n), d))[::step]:
+        keep = [st.pairs[i] for i in range(n) if i not in out]
+        sub = stereo_calibrate(st.left, st.right, keep, st.spec, leave_out=False)
+        deltas.append(pose_delta(full, sub.T_left_right))
+    a = np.array(deltas) - np.mean(deltas, axis=0)
+    var = np.diag((n - d) / (d * len(deltas)) * (a.T @ a))
+    return float(np.sqrt(var[:3].sum())) * 1000, float(np.degrees(np.sqrt(var[3:].sum())))
 
 
 @pytest.mark.slow
-@pytest.mark.skipif(not CHESS.is_dir(), reason=f"real data set absent: {CHESS}")
-def test_real_chessboard_pairs_and_their_leave_out_spread() -> None:
-    from service.calibration.intrinsics import IntrinsicsConfig, calibrate_intrinsics
-
-    exp = json.loads((CHESS / "expected.json").read_text())
-    # square 25 mm as the sample's left_intrinsics.yml records it (the print is undocumented)
-    spec = CharucoSpec(
-        squares_x=10,
-        squares_y=7,
-        square_length_m=0.025,
-        marker_length_m=0.0125,
-        dictionary="DICT_4X4_50",
-    )
-    names = [n.removeprefix("left") for n in exp["images"]]
-    cams, dets = [], []
-    for side in ("left", "right"):
-        d = [_chessboard(CHESS / (side + n)) for n in names]
-        frames = CharucoFrames(
-            indices=tuple(range(len(d))),
-            names=tuple(names),
-            detections=tuple(d),
-            dropped=(),
-            image_size=(640, 480),
-        )
-        cal = calibrate_intrinsics(
-            frames, spec, "pinhole", config=IntrinsicsConfig(outlier_floor_px=10.0)
-        )
-        cams.append(cal.camera)
-        dets.append(d)
-    pairs = list(zip(dets[0], dets[1], strict=True))
-    r = stereo_calibrate(cams[0], cams[1], pairs, spec)
-    # README (measured with stereoCalibrate, CALIB_FIX_INTRINSIC): rms 0.217 px, T 3.328 squares
-    assert abs(r.rms_px - 0.217) < 0.01
-    assert abs(r.baseline_m / spec.square_length_m - 3.328) < 0.01
-    assert r.square.passed, r.square.diagnosis
-    # the real pairs spread more than the corner noise explains: the spread is what is reported
+@pytest.mark.parametrize("name", ["opencv_chessboard_stereo", "ros_fisheye_stereo"])
+def test_real_pairs_report_their_leave_out_spread(name: str) -> None:
+    st = SETS[name]()
+    if st is None:
+        pytest.skip(f"real data set {name} absent (../shared/data/real or tests/data/real)")
+    r = stereo_calibrate(st.left, st.right, st.pairs, st.spec)
+    # real pairs spread more than the corner noise explains: that spread is what is reported
     assert r.sigma_translation_mm > 1.5 * float(np.linalg.norm(r.formal_sigma_t_mm))
     assert any("spread over pairs" in w for w in r.warnings)
-    # against the delete-2 jackknife over all 78 subsets (the solver leaves one out)
-    n, d = len(pairs), 2
-    deltas = []
-    for out in itertools.combinations(range(n), d):
-        keep = [pairs[i] for i in range(n) if i not in out]
-        sub = stereo_calibrate(cams[0], cams[1], keep, spec, leave_out=False)
-        deltas.append(pose_delta(r.T_left_right, sub.T_left_right))
-    a = np.array(deltas) - np.mean(deltas, axis=0)
-    var = np.diag((n - d) / (d * len(deltas)) * (a.T @ a))
-    s_t = float(np.sqrt(var[:3].sum())) * 1000
-    s_r = float(np.degrees(np.sqrt(var[3:].sum())))
+    assert r.square.passed, r.square.diagnosis
+    # against the delete-2 jackknife (the solver leaves one out); every subset (78) of the
+    # chessboard pairs, every other (33 of 66) of the slower fisheye pairs
+    s_t, s_r = _delete_d_sigma(st, r.T_left_right, 2, 1 if name.startswith("opencv") else 2)
     assert 0.5 < r.sigma_translation_mm / s_t < 2.0, (r.sigma_translation_mm, s_t)
     assert 0.5 < r.sigma_rotation_deg / s_r < 2.0, (r.sigma_rotation_deg, s_r)
+    if name == "opencv_chessboard_stereo":
+        # its README (stereoCalibrate, CALIB_FIX_INTRINSIC): rms 0.217 px, T 3.328 squares
+        assert abs(r.rms_px - 0.217) < 0.01
+        assert abs(r.baseline_m / st.spec.square_length_m - 3.328) < 0.01
+    else:
+        # the published rotation (R2^T R1 of its rectification, 46 pairs) within 2 sigma
+        exp = json.loads((DATA / name / "expected.json").read_text())
+        R_rl = np.array(exp["R2_right"]).T @ np.array(exp["R1_left"])
+        d_rot = np.degrees(rotation_angle_rad(invert(r.T_left_right)[:3, :3], R_rl))
+        assert d_rot < 2 * r.sigma_rotation_deg, (d_rot, r.sigma_rotation_deg)
 
 
 def test_few_pairs_say_the_sigma_is_formal_only(mixed: RenderedPairs) -> None:
@@ -258,37 +231,15 @@ def test_the_intrinsics_covariance_is_propagated(mixed: RenderedPairs) -> None:
         stereo_calibrate(rp.left, rp.right, rp.pairs, rp.spec, intrinsics_cov=(C, None))
 
 
-BOUGUET = Path(__file__).resolve().parents[1] / "data" / "real" / "bouguet_stereo_example5"
-
-
 def test_bouguet_pairs_agree_with_the_published_result_within_the_sigmas() -> None:
     """The same 13 pairs with Bouguet's 30 mm squares: the difference to his published solve
     (14 pairs, intrinsics re-estimated; his +- is about 3 sigma) within 2 combined sigmas."""
-    from service.calibration.intrinsics import IntrinsicsConfig, calibrate_intrinsics
-    from service.geometry import T_from_rvec_tvec, rotation_angle_rad
+    from service.geometry import T_from_rvec_tvec
 
-    exp = json.loads((BOUGUET / "expected.json").read_text())
-    spec = CharucoSpec(
-        squares_x=10,
-        squares_y=7,
-        square_length_m=exp["square_length_m"],
-        marker_length_m=exp["square_length_m"] / 2,
-        dictionary="DICT_4X4_50",
-    )
-    cams, dets = [], []
-    cfg = IntrinsicsConfig(outlier_floor_px=10.0, leave_out=False, cross_validate=False)
-    for side in ("left", "right"):
-        d = [_chessboard(BOUGUET / f"{side}{n}.jpg") for n in exp["pairs"]]
-        frames = CharucoFrames(
-            indices=tuple(range(len(d))),
-            names=tuple(exp["pairs"]),
-            detections=tuple(d),
-            dropped=(),
-            image_size=(640, 480),
-        )
-        cams.append(calibrate_intrinsics(frames, spec, "pinhole", config=cfg).camera)
-        dets.append(d)
-    r = stereo_calibrate(cams[0], cams[1], list(zip(dets[0], dets[1], strict=True)), spec)
+    st = SETS["bouguet_stereo_example5"]()
+    assert st is not None
+    exp = json.loads((DATA / "bouguet_stereo_example5" / "expected.json").read_text())
+    r = stereo_calibrate(st.left, st.right, st.pairs, st.spec)
     T_pub = invert(T_from_rvec_tvec(np.array(exp["om_rad"]), np.array(exp["T_mm"]) / 1000))
     pub_t_mm = np.array(exp["T_pm_mm"]) / 3  # his 1-sigma, in the right camera's frame
     pub_r_deg = np.degrees(np.array(exp["om_pm_rad"]) / 3)

@@ -98,6 +98,11 @@ rigs:
       schedule_cron: "0 6 * * *"
       max_duration_s: 900
       auto_activate: true
+      # An automatic run (drift or schedule) moves the robot only while an operator has armed
+      # the rig (POST /v1/rigs/arm-1/recalibrations/arm {"for_s": 3600}, or
+      # `calwatch recalibrate --arm 3600`) and no episode records; until then it waits as
+      # waiting_for_arm. Omitted: true for adapter http, false for the simulator.
+      require_armed: true
 
     gate: {max_calibration_age_h: 168, enforce: false}
 

@@ -402,7 +402,11 @@ class Story:
             self.console.print(f"  [yellow]{s.recalibration}[/]")
             return
         # the daemon's own drift check (every 15 s) starts the run; doing its check now
-        # only saves the wait. Whichever comes first, the alert starts one run.
+        # only saves the wait. Whichever comes first, the alert starts one run. The example
+        # config requires an arm (recalibration.require_armed): the operator arms the rig first.
+        if mgr.requires_arm(RIG):
+            mgr.arm(RIG, 3600.0)
+            self.console.print("  the operator arms the rig for automatic runs (1 h)")
         started = mgr.check_drift()
         with self.daemon.db.read() as uow:
             runs = [r for r in uow.recalibrations.list(RIG, limit=5) if r.trigger == "drift"]

@@ -6,6 +6,10 @@ configuration the daemon runs with, so a rig id that is not in it is refused bef
 moves. With ``--watch`` (recalibrate) a progress bar follows the run to its end; ``validate``
 always waits and prints the report. Exit 0: succeeded; 1: the run failed (validation, robot,
 a silent camera: the reason is printed); 2: bad input.
+
+``calwatch recalibrate --arm FOR_S`` (and ``--disarm``) arms the rig for automatic runs instead
+of starting one (``recalibration.require_armed``: a drift or scheduled run moves the robot only
+while armed and no episode records) and prints until when.
 """
 
 from __future__ import annotations
@@ -143,6 +147,34 @@ def _run(
         raise SystemExit(1)
 
 
+def _arm(url: str, config: Path | None, rig: str, for_s: float, as_json: bool) -> None:
+    import json
+    import math
+
+    from service.errors import CalwatchError
+
+    if not math.isfinite(for_s) or for_s < 0:
+        fail(f"--arm takes seconds >= 0 (0 disarms), got {for_s:g}")
+    _check_rig(config, rig)
+    try:
+        with _client(url) as cw:
+            state = cw.arm(rig, for_s) if for_s > 0 else cw.disarm(rig)
+    except CalwatchError as e:
+        fail(e.message)
+    if as_json:
+        print(json.dumps(state, indent=2))
+        return
+    if state["armed"]:
+        line = f"{rig} armed for automatic runs until {state['armed_until']}"
+        if state.get("held") == "episode_recording":
+            line += f" (waiting while episodes record: {', '.join(state['recording_episodes'])})"
+    else:
+        line = f"{rig} disarmed: automatic runs wait as waiting_for_arm"
+    if not state.get("require_armed", True):
+        line += " (this rig's config does not require an arm)"
+    print(line)
+
+
 def recalibrate(
     config: Path = typer.Option(..., "--config", help="The daemon's configuration file."),
     rig: str = typer.Option(..., "--rig", help="The rig to recalibrate."),
@@ -150,8 +182,21 @@ def recalibrate(
     reason: str = typer.Option("manual (calwatch recalibrate)", "--reason", help="Why."),
     url: str = typer.Option("http://127.0.0.1:8000", "--url", help="The daemon's base URL."),
     as_json: bool = typer.Option(False, "--json", help="Print the run as JSON."),
+    arm: float | None = typer.Option(
+        None,
+        "--arm",
+        metavar="FOR_S",
+        help="Arm RIG for automatic (drift, schedule) runs for FOR_S seconds instead of "
+        "starting a run; 0 disarms.",
+    ),
+    disarm: bool = typer.Option(False, "--disarm", help="Disarm RIG (automatic runs wait)."),
 ) -> None:
     """Start an automated recalibration of RIG on the daemon (token: CALWATCH_TOKEN, admin)."""
+    if arm is not None and disarm:
+        fail("give --arm FOR_S or --disarm, not both")
+    if arm is not None or disarm:
+        _arm(url, config, rig, 0.0 if disarm else arm or 0.0, as_json)
+        return
     _run("recalibration", url, config, rig, reason, watch, as_json)
 
 

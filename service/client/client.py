@@ -230,6 +230,20 @@ class CalwatchClient:
         """A validation run: state, progress, report, error."""
         return self._json("GET", f"/rigs/{_seg(rig)}/validations/{_seg(str(run_id))}")
 
+    def arm(self, rig: str, for_s: float) -> dict[str, Any]:
+        """Arm the rig for automatic runs for ``for_s`` seconds (0 disarms); the arm state
+        (``armed``, ``armed_until``, ``held``, ``waiting_run``)."""
+        _finite("for_s", for_s)
+        return self._json("POST", f"/rigs/{_seg(rig)}/recalibrations/arm", json={"for_s": for_s})
+
+    def disarm(self, rig: str) -> dict[str, Any]:
+        """Disarm the rig: automatic runs wait again; the arm state."""
+        return self._json("DELETE", f"/rigs/{_seg(rig)}/recalibrations/arm")
+
+    def arm_state(self, rig: str) -> dict[str, Any]:
+        """Whether automatic runs need an arm, the arm and until when, what holds a run."""
+        return self._json("GET", f"/rigs/{_seg(rig)}/recalibrations/arm")
+
     # -- lifetime -----------------------------------------------------------------------------
 
     def close(self) -> None:

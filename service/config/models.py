@@ -303,6 +303,10 @@ class RecalibrationConfig(_Model):
     schedule_cron: str | None = None
     max_duration_s: float = Field(default=900.0, gt=0)
     auto_activate: bool = True
+    #: an automatic run (drift, schedule) starts only while an operator armed the rig and no
+    #: episode records; None (omitted): true for ``robot.adapter: http`` (a real arm), false
+    #: for the simulator. A manual run never needs it.
+    require_armed: bool | None = None
 
     @field_validator("schedule_cron")
     @classmethod
@@ -321,6 +325,14 @@ class RecalibrationConfig(_Model):
                 "holdout must leave poses to solve with (holdout < number of poses)",
             )
         return self
+
+
+def requires_arm(recal: RecalibrationConfig, robot: RobotConfig) -> bool:
+    """Whether automatic runs of a rig wait for an arm: ``require_armed``, or when omitted
+    true for the ``http`` adapter (a real arm moves)."""
+    if recal.require_armed is not None:
+        return recal.require_armed
+    return robot.adapter == "http"
 
 
 class GateConfig(_Model):

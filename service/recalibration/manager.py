@@ -8,6 +8,14 @@ inline). ``recover`` marks the runs a crash left mid-way ``interrupted`` and sen
 ``auto_on_drift`` (the run records the alert's id, so the same alert never starts a second
 one). ``install`` puts the drift check (an interval job) and each rig's ``schedule_cron`` (a
 cron job) on the daemon's scheduler.
+
+Safe robot: a rig that requires an arm (``recalibration.require_armed``, or by default an
+``http`` robot, see :func:`service.config.models.requires_arm`) starts an automatic run (drift or
+schedule) only while an operator armed it (:meth:`arm`, ``POST .../recalibrations/arm``) and no
+episode records. Otherwise the run is stored ``waiting_for_arm`` (the robot is not touched) and
+:meth:`release_waiting`, called on every poll and on each arm, starts it once the rig is armed
+and idle. A manual run never waits: it replaces an automatic run that waits (that run ends
+``interrupted``, code ``superseded``), and is 409 only while a run actually executes.
 """
 
 from __future__ import annotations
@@ -20,6 +28,7 @@ from typing import Any, Protocol
 from service.alerts.episode_alerts import record_recalibration_failed
 from service.alerts.rules import DRIFT_KINDS
 from service.config import RigConfig, Settings
+from service.config.models import requires_arm
 from service.errors import BadInput, NotFound, RunInProgress
 from service.recalibration.collector import FrameCollectors
 from service.recalibration.runner import RunEnv, execute_run, send_stop
@@ -28,7 +37,8 @@ from service.robots.clock import Clock, WallClock
 from service.robots.factory import make_robot
 from service.robots.protocol import RobotAdapter
 from service.storage import Database
-from service.storage.repos.recalibrations import RunFinished, RunKind, RunRecord
+from service.storage.repos.recalibrations import ArmRecord, RunFinished, RunKind, RunRecord
+from service.storage.uow import UnitOfWork
 
 log = logging.getLogger("calwatch.recalibration")
 
@@ -113,7 +123,11 @@ class Recalibrations:
         kind: RunKind = "recalibration",
         alert_id: str | None = None,
     ) -> RunRecord:
-        """Queue a run and start executing it; ``RunInProgress`` while one runs."""
+        """Queue a run and start executing it; ``RunInProgress`` while one runs.
+
+        An automatic run (``trigger`` drift or schedule) of a rig that requires an arm is
+        stored ``waiting_for_arm`` instead, unless the rig is armed and no episode records.
+        """
         env = self.env(rig_id)
         if kind == "recalibration":
             total = len(env.rig.recalibration.poses)
@@ -125,14 +139,112 @@ class Recalibrations:
                 )
         else:  # the projection positions, then the fast motion
             total = len(positions([p.T() for p in env.rig.recalibration.poses])) + 1
+        automatic = trigger != "manual"
         with self.db.write() as uow:
+            hold = automatic and self.held_by(uow, env.rig) is not None
+            if not automatic:
+                self._supersede_waiting(uow, rig_id, kind)
             run = uow.recalibrations.create(
                 rig_id, reason=reason, trigger=trigger, poses_total=total, kind=kind,
-                alert_id=alert_id,
+                alert_id=alert_id, waiting=hold,
             )  # fmt: skip
+        if hold:
+            log.warning(
+                "%s run %s of %s waits for an operator to arm the rig (%s: %s)",
+                kind, run.id, rig_id, trigger, reason,
+            )  # fmt: skip
+            return run
         log.info("%s run %s of %s queued (%s: %s)", kind, run.id, rig_id, trigger, reason)
         self.spawn(lambda: self._execute(env, run))
         return run
+
+    # -- arming -------------------------------------------------------------------------------
+
+    def requires_arm(self, rig_id: str) -> bool:
+        rig = self.rig(rig_id)
+        return requires_arm(rig.recalibration, rig.robot)
+
+    def held_by(self, uow: UnitOfWork, rig: RigConfig) -> str | None:
+        """Why an automatic run of ``rig`` may not start now (None: it may)."""
+        if not requires_arm(rig.recalibration, rig.robot):
+            return None
+        arm = uow.recalibrations.arm_state(rig.id)
+        if not arm.armed:
+            return "not_armed"
+        if uow.recalibrations.recording(rig.id, limit=1):
+            return "episode_recording"
+        return None
+
+    def arm(self, rig_id: str, for_s: float, *, by: str | None = None) -> ArmRecord:
+        """Arm ``rig_id`` for ``for_s`` seconds (0 disarms), then start what waits for it."""
+        self.rig(rig_id)
+        with self.db.write() as uow:
+            arm = uow.recalibrations.arm(rig_id, for_s=for_s, by=by)
+        log.warning(
+            "rig %s %s", rig_id,
+            f"armed for automatic runs until {arm.armed_until:%Y-%m-%dT%H:%M:%SZ}"
+            if arm.armed and arm.armed_until is not None else "disarmed",
+        )  # fmt: skip
+        if arm.armed:
+            self.release_waiting(rig_id)
+        return arm
+
+    def arm_status(self, rig_id: str) -> dict[str, Any]:
+        """The rig's arm, whether it needs one, why an automatic run would wait, what waits."""
+        rig = self.rig(rig_id)
+        with self.db.read() as uow:
+            arm = uow.recalibrations.arm_state(rig_id)
+            recording = uow.recalibrations.recording(rig_id)
+            waiting = uow.recalibrations.waiting(rig_id)
+            held = self.held_by(uow, rig)
+        return {
+            "rig_id": rig_id,
+            "require_armed": requires_arm(rig.recalibration, rig.robot),
+            "armed": arm.armed,
+            "armed_at": _iso(arm.armed_at) if arm.armed else None,
+            "armed_until": _iso(arm.armed_until) if arm.armed else None,
+            "recording_episodes": recording,
+            "held": held,
+            "waiting_run": waiting[0].id if waiting else None,
+        }
+
+    def release_waiting(self, rig_id: str | None = None) -> list[RunRecord]:
+        """Start each waiting run whose rig is now armed and idle (or no longer needs it)."""
+        started: list[RunRecord] = []
+        rigs = self.settings.rigs if rig_id is None else [self.rig(rig_id)]
+        for rig in rigs:
+            if self.robots.get(rig.id) is None:
+                continue
+            with self.db.write() as uow:
+                waiting = uow.recalibrations.waiting(rig.id)
+                if not waiting or self.held_by(uow, rig) is not None:
+                    continue
+                run = uow.recalibrations.release(waiting[0].id)
+            if run is None:
+                continue
+            env = self.env(rig.id)
+            log.info("run %s of %s released: the rig is armed and idle", run.id, rig.id)
+            self.spawn(lambda env=env, run=run: self._execute(env, run))  # type: ignore[misc]
+            started.append(run)
+        return started
+
+    def _supersede_waiting(self, uow: UnitOfWork, rig_id: str, kind: RunKind) -> None:
+        """A manual run replaces the automatic run that waits for an arm (it never moved)."""
+        for w in uow.recalibrations.waiting(rig_id):
+            message = (
+                f"a manual {kind} run replaced this run before it started (it was waiting for "
+                "an arm); the robot never moved for it"
+            )
+            try:
+                uow.recalibrations.finish(
+                    w.id,
+                    state="interrupted",
+                    error={"code": "superseded", "message": message, "details": {"kind": kind}},
+                    detail={"superseded_by_kind": kind},
+                )
+            except RunFinished:
+                continue
+            log.info("waiting run %s of %s superseded by a manual %s run", w.id, rig_id, kind)
 
     def _execute(self, env: RunEnv, run: RunRecord) -> None:
         try:
@@ -146,11 +258,14 @@ class Recalibrations:
     # -- start-up -----------------------------------------------------------------------------
 
     def recover(self) -> list[RunRecord]:
-        """Mark every run a crash left mid-way interrupted and send its robot stop."""
+        """Mark every run a crash left mid-way interrupted and send its robot stop (a run
+        waiting for an arm keeps waiting)."""
         with self.db.read() as uow:
             left = uow.recalibrations.unfinished()
         out: list[RunRecord] = []
         for run in left:
+            if run.state == "waiting_for_arm":
+                continue  # it never moved the robot: it keeps waiting across the restart
             stopped = send_stop(self.robots.get(run.rig_id))
             message = (
                 f"the service stopped during this run (it was {run.state}); the active "
@@ -176,8 +291,13 @@ class Recalibrations:
 
     # -- triggers -----------------------------------------------------------------------------
 
+    def poll(self) -> list[RunRecord]:
+        """The daemon's periodic job: drift triggers, then the waiting runs now free to go."""
+        return self.check_drift() + self.release_waiting()
+
     def check_drift(self) -> list[RunRecord]:
-        """One run per firing drift alert of each rig with ``auto_on_drift``."""
+        """One run per firing drift alert of each rig with ``auto_on_drift`` (a run that
+        waits for an arm counts as started)."""
         started: list[RunRecord] = []
         for rig in self.settings.rigs:
             if not rig.recalibration.auto_on_drift or self.robots.get(rig.id) is None:
@@ -211,8 +331,9 @@ class Recalibrations:
             return None
 
     def install(self, scheduler: JobScheduler, *, poll_s: float = POLL_S) -> None:
-        """Add the drift check (every ``poll_s``) and each rig's ``schedule_cron`` job."""
-        scheduler.add_interval("recalibration-drift", self.check_drift, seconds=poll_s)
+        """Add the drift check and release of waiting runs (every ``poll_s``) and each rig's
+        ``schedule_cron`` job."""
+        scheduler.add_interval("recalibration-drift", self.poll, seconds=poll_s)
         for rig in self.settings.rigs:
             cron = rig.recalibration.schedule_cron
             if cron and self.robots.get(rig.id) is not None:
@@ -222,6 +343,10 @@ class Recalibrations:
 
     def _cron_job(self, rig_id: str) -> Callable[[], object]:
         return lambda: self.scheduled(rig_id)
+
+
+def _iso(dt: Any) -> str | None:
+    return None if dt is None else dt.isoformat().replace("+00:00", "Z")
 
 
 class JobScheduler(Protocol):

@@ -46,6 +46,7 @@ FRAME_STATUSES = ("queued", "processed", "sampled_out", "failed")
 ALERT_STATES = ("firing", "resolved")
 ALERT_SEVERITIES = ("info", "warning", "critical")
 RUN_STATES = (
+    "waiting_for_arm",
     "queued",
     "moving",
     "capturing",
@@ -56,7 +57,8 @@ RUN_STATES = (
     "interrupted",
 )
 #: States of a recalibration run that has not finished: at most one such run per rig.
-RUN_ACTIVE_STATES = ("queued", "moving", "capturing", "solving", "validating")
+#: ``waiting_for_arm``: an automatic run held until an operator arms the rig (migration 0007).
+RUN_ACTIVE_STATES = ("waiting_for_arm", "queued", "moving", "capturing", "solving", "validating")
 RUN_TRIGGERS = ("manual", "drift", "schedule")
 JOB_STATES = ("queued", "running", "succeeded", "failed")
 

@@ -27,6 +27,8 @@ class Deferred:
 
 
 def _manager(db: Database, spawn: Deferred, **recal: object) -> Recalibrations:
+    """The example rig's manager; unarmed-safe runs are tested in test_arming (so off here)."""
+    recal.setdefault("require_armed", False)
     rig = example_rig()
     rig = rig.model_copy(update={"recalibration": rig.recalibration.model_copy(update=recal)})
     seed(db, rig)

@@ -4,6 +4,11 @@ A run starts at once in the background and answers 202 with its ``run_id``; whil
 an unfinished run (recalibration or validation: both drive the robot) a new one is 409
 ``recalibration_running``. Runs are API.md's recalibration run object; a validation run also
 lists the report it stored on the version it validated.
+
+Arming (API.md "Runs and sinks"): with ``recalibration.require_armed`` an automatic run waits as
+``waiting_for_arm`` until an admin arms the rig (``POST .../recalibrations/arm`` ``{"for_s"}``,
+0 disarms, as does ``DELETE``) and no episode records; ``GET .../recalibrations/arm`` tells the
+arm, until when, and why a run would wait.
 """
 
 from __future__ import annotations
@@ -29,6 +34,14 @@ _TEXT = r"^[^\x00-\x1f\x7f]*$"
 
 class RunStart(_In):
     reason: Annotated[str, Field(max_length=500, pattern=_TEXT)] = ""
+
+
+#: The longest arm one request gives (s): a week; an operator re-arms beyond it.
+MAX_ARM_S = 7 * 24 * 3600.0
+
+
+class ArmBody(_In):
+    for_s: Annotated[float, Field(ge=0.0, le=MAX_ARM_S)]
 
 
 def _iso(dt: Any) -> str | None:
@@ -124,6 +137,29 @@ def list_recalibrations(
 ) -> dict[str, Any]:
     """The rig's recalibration runs, newest first."""
     return {"recalibrations": _list(ctx, rig, "recalibration", limit, offset)}
+
+
+@router.get("/recalibrations/arm", **role("read"))
+def get_arm(request: Request, rig: RigId) -> dict[str, Any]:
+    """Whether automatic runs need an arm, the arm and until when, what holds a run back."""
+    return _manager(request).arm_status(rig)
+
+
+@router.post("/recalibrations/arm", **role("admin"))
+def arm(request: Request, rig: RigId, body: ArmBody) -> dict[str, Any]:
+    """Arm the rig for automatic runs for ``for_s`` seconds from now (0 disarms); a run that
+    waits starts at once if no episode records."""
+    mgr = _manager(request)
+    mgr.arm(rig, body.for_s)
+    return mgr.arm_status(rig)
+
+
+@router.delete("/recalibrations/arm", **role("admin"))
+def disarm(request: Request, rig: RigId) -> dict[str, Any]:
+    """Disarm the rig: automatic runs wait again (a run already executing is not stopped)."""
+    mgr = _manager(request)
+    mgr.arm(rig, 0.0)
+    return mgr.arm_status(rig)
 
 
 @router.get("/recalibrations/{run}", **role("read"))

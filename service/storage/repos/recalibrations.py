@@ -6,6 +6,11 @@ holds it, and :meth:`RecalibrationRepository.create` turns its violation into
 table with ``detail.kind = "validation"`` (it drives the same robot, so it excludes a
 recalibration and the other way round); its report is a row of ``validation_reports`` keyed by
 the version it validated (versions themselves are never edited).
+
+An automatic run of a rig that requires arming is created ``waiting_for_arm`` (it holds the rig's
+one unfinished slot, so a restart or a second daemon never makes two) and :meth:`release` moves it
+to ``queued`` once the rig is armed and idle. The arm itself is a row of ``rig_arms`` (migration
+0007): until when an operator armed the rig; an arm in the past is no arm.
 """
 
 from __future__ import annotations
@@ -22,7 +27,13 @@ from sqlalchemy.orm import Mapped, Session, mapped_column
 
 from service.errors import NotFound, RunInProgress
 from service.storage.repos.rigs import RigRepository
-from service.storage.tables import RUN_ACTIVE_STATES, RUN_STATES, Base, RecalibrationRun
+from service.storage.tables import (
+    RUN_ACTIVE_STATES,
+    RUN_STATES,
+    Base,
+    Episode,
+    RecalibrationRun,
+)
 from service.storage.types import Json, UTCDateTime
 
 RunKind = Literal["recalibration", "validation"]
@@ -42,6 +53,30 @@ class ValidationReportRow(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime())
     passed: Mapped[bool] = mapped_column(Boolean)
     report: Mapped[dict[str, Any]] = mapped_column(Json)
+
+
+class RigArmRow(Base):
+    """Until when an operator armed a rig for automatic runs (migration 0007)."""
+
+    __tablename__ = "rig_arms"
+
+    rig_id: Mapped[str] = mapped_column(
+        String(64), ForeignKey("rigs.id", ondelete="CASCADE"), primary_key=True
+    )
+    armed_at: Mapped[datetime] = mapped_column(UTCDateTime())
+    armed_until: Mapped[datetime] = mapped_column(UTCDateTime())
+    armed_by: Mapped[str | None] = mapped_column(String(200), nullable=True)
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class ArmRecord:
+    """A rig's arm: ``armed`` while ``armed_until`` is in the future (service clock)."""
+
+    rig_id: str
+    armed: bool
+    armed_at: datetime | None
+    armed_until: datetime | None
+    armed_by: str | None
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -102,8 +137,10 @@ class RecalibrationRepository:
         poses_total: int,
         kind: RunKind = "recalibration",
         alert_id: str | None = None,
+        waiting: bool = False,
     ) -> RunRecord:
-        """A new queued run; ``RunInProgress`` while another run of the rig is unfinished."""
+        """A new queued run (``waiting``: ``waiting_for_arm``); ``RunInProgress`` while another
+        run of the rig is unfinished."""
         self.rigs.require(rig_id)
         detail: dict[str, Any] = {"kind": kind}
         if alert_id is not None:
@@ -112,7 +149,7 @@ class RecalibrationRepository:
             rig_id=rig_id,
             reason=reason,
             trigger=trigger,
-            state="queued",
+            state="waiting_for_arm" if waiting else "queued",
             poses_done=0,
             poses_total=poses_total,
             created_at=self._now(),
@@ -164,6 +201,70 @@ class RecalibrationRepository:
         ).first()
         return None if row is None else _record(row)
 
+    def waiting(self, rig_id: str | None = None) -> builtins.list[RunRecord]:
+        """The runs waiting for an arm (of one rig), oldest first."""
+        q = select(RecalibrationRun).where(RecalibrationRun.state == "waiting_for_arm")
+        if rig_id is not None:
+            q = q.where(RecalibrationRun.rig_id == rig_id)
+        return [_record(r) for r in self.s.scalars(q.order_by(RecalibrationRun.id))]
+
+    def release(self, run_id: int) -> RunRecord | None:
+        """Move a waiting run to ``queued`` (None when it no longer waits: another process
+        released or ended it)."""
+        row = self.s.get(RecalibrationRun, run_id, with_for_update=True)
+        if row is None or row.state != "waiting_for_arm":
+            return None
+        row.state = "queued"
+        row.detail = {**(row.detail or {}), "released_at": self._now().timestamp()}
+        self.s.flush()
+        return _record(row)
+
+    # -- arming -----------------------------------------------------------------------------------
+
+    def arm(self, rig_id: str, *, for_s: float, by: str | None = None) -> ArmRecord:
+        """Arm the rig for ``for_s`` seconds from now (0 disarms); replaces any earlier arm."""
+        self.rigs.require(rig_id)
+        now = self._now()
+        row = self.s.get(RigArmRow, rig_id, with_for_update=True)
+        if for_s <= 0:
+            if row is not None:
+                self.s.delete(row)
+                self.s.flush()
+            return self.arm_state(rig_id)
+        until = datetime.fromtimestamp(now.timestamp() + for_s, UTC)
+        if row is None:
+            row = RigArmRow(rig_id=rig_id, armed_at=now, armed_until=until, armed_by=by)
+            self.s.add(row)
+        else:
+            row.armed_at, row.armed_until, row.armed_by = now, until, by
+        self.s.flush()
+        return self.arm_state(rig_id)
+
+    def arm_state(self, rig_id: str) -> ArmRecord:
+        """The rig's arm as of now (``armed`` false once it expired)."""
+        row = self.s.get(RigArmRow, rig_id)
+        if row is None:
+            return ArmRecord(
+                rig_id=rig_id, armed=False, armed_at=None, armed_until=None, armed_by=None
+            )
+        return ArmRecord(
+            rig_id=rig_id,
+            armed=row.armed_until > self._now(),
+            armed_at=row.armed_at,
+            armed_until=row.armed_until,
+            armed_by=row.armed_by,
+        )
+
+    def recording(self, rig_id: str, *, limit: int = 10) -> builtins.list[str]:
+        """Ids of the rig's episodes that record now (started, not ended), oldest first."""
+        rows = self.s.scalars(
+            select(Episode.episode_id)
+            .where(Episode.rig_id == rig_id, Episode.status == "recording")
+            .order_by(Episode.started_at)
+            .limit(limit)
+        )
+        return builtins.list(rows)
+
     def unfinished(self) -> builtins.list[RunRecord]:
         """Every unfinished run of every rig (at start-up: the ones a crash left mid-way)."""
         rows = self.s.scalars(
@@ -174,14 +275,16 @@ class RecalibrationRepository:
         return [_record(r) for r in rows]
 
     def for_alert(self, rig_id: str, alert_id: str) -> RunRecord | None:
-        """The run a drift alert triggered (at most one per firing alert)."""
+        """The run a drift alert triggered (at most one per firing alert; a waiting run that
+        a manual validation replaced does not count: the alert still wants its recalibration)."""
         rows = self.s.scalars(
             select(RecalibrationRun).where(
                 RecalibrationRun.rig_id == rig_id, RecalibrationRun.trigger == "drift"
             )
         )
         for r in rows:
-            if (r.detail or {}).get("alert_id") == alert_id:
+            d = r.detail or {}
+            if d.get("alert_id") == alert_id and d.get("superseded_by_kind") != "validation":
                 return _record(r)
         return None
 
@@ -335,6 +438,7 @@ def _report(row: ValidationReportRow) -> ValidationReportRecord:
 
 __all__: Sequence[str] = (
     "FINAL_STATES",
+    "ArmRecord",
     "RecalibrationRepository",
     "RunFinished",
     "RunRecord",

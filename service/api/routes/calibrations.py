@@ -29,8 +29,9 @@ from service.calibration.model import (
     CameraCalibration,
     TagReference,
 )
+from service.calibration.resize import adjust
 from service.errors import BadInput, NotFound
-from service.storage import RigRecord
+from service.storage import CameraRecord, RigRecord
 from service.vision.camera import CameraModel
 
 router = APIRouter(prefix="/v1/rigs/{rig}/calibrations", tags=["calibrations"])
@@ -146,18 +147,27 @@ def import_version(
 ) -> dict[str, Any]:
     """Import a version as a candidate (``?activate=true`` activates it in the same step).
 
-    The body is the import JSON, or whatever a GET returned for a version (the version object,
+    Each camera must be of its configured model and image size (422 naming the camera, the
+    configured and the given value); a calibration of a smaller or larger image of the same
+    aspect ratio is rescaled to the configured size (as ``GET ...?width=&height=`` rescales).
+    A tag reference must name one of the rig's ``fixed_tags.ids``. The body is the import JSON, or whatever a GET returned for a version (the version object,
     one camera, the LeRobot columns, a camera file of any format: ROS, OpenCV YAML/XML, Kalibr
     camchain, mrcal, calwatch YAML). A camera whose file has no mounting keeps the one of the
     active version.
     """
     pending = set(pending_poses(request))
+    rig_cfg = ctx.settings.rig(rig)
+    fixed_ids = (
+        None
+        if rig_cfg is None  # a rig of another daemon's config: its tags are not known here
+        else frozenset(rig_cfg.fixed_tags.ids if rig_cfg.fixed_tags else ())
+    )
     with ctx.db.write() as uow:
         r = uow.rigs.require(rig)
         cams = _cameras(r, body.cameras)
         if pending:
             cams = _keep_mountings(cams, pending, uow.calibrations.active(rig), rig)
-        refs = _references(cams, body.tag_references)
+        refs = _references(cams, body.tag_references, r, fixed_ids)
         v = uow.calibrations.create(
             rig, cameras=cams, tag_references=refs, source="import", note=body.note
         )
@@ -258,13 +268,73 @@ def _cameras(rig: RigRecord, given: list[CameraCalibrationIn]) -> list[CameraCal
             raise BadInput(f"{where}: {e}", details={"key": where}) from None
         if not all(math.isfinite(x) for x in model.K.ravel()):
             raise BadInput(f"{where}.K must be finite", details={"key": f"{where}.K"})
+        out[-1] = _as_configured(out[-1], known, rig.id, where)
     return out
 
 
-def _references(cams: list[CameraCalibration], given: list[TagReferenceIn]) -> list[TagReference]:
+def _as_configured(
+    cal: CameraCalibration, known: CameraRecord, rig_id: str, where: str
+) -> CameraCalibration:
+    """``cal`` at its configured size; 422 when its model or aspect ratio contradicts the
+    config (what the rig sends frames of is what the calibration must describe)."""
+    m = cal.intrinsics
+    cam = cal.camera_id
+    if m.model != known.model:
+        raise BadInput(
+            f"{where}.model: camera {cam!r} of rig {rig_id!r} is configured as a "
+            f"{known.model} camera but the import gives a {m.model} model; send that camera's "
+            f"{known.model} calibration, or change its model in the rig config (and restart)",
+            details={
+                "key": f"{where}.model",
+                "camera_id": cam,
+                "configured": known.model,
+                "given": m.model,
+            },
+        )
+    size, want = (m.width, m.height), (known.width, known.height)
+    if size == want:
+        return cal
+    if m.width * known.height != m.height * known.width:
+        raise BadInput(
+            f"{where}: camera {cam!r} of rig {rig_id!r} is configured at "
+            f"{known.width}x{known.height} px but the import is for {m.width}x{m.height} px "
+            "(another aspect ratio: another stream mode or a crop); send the calibration of "
+            f"the {known.width}x{known.height} stream, or change width and height in the rig "
+            "config (and restart)",
+            details={
+                "key": f"{where}.width",
+                "camera_id": cam,
+                "configured": f"{known.width}x{known.height}",
+                "given": f"{m.width}x{m.height}",
+            },
+        )
+    # the same image at another resolution: focal lengths and principal point scale
+    return adjust(cal, size=want)
+
+
+def _references(
+    cams: list[CameraCalibration],
+    given: list[TagReferenceIn],
+    rig: RigRecord,
+    fixed_ids: frozenset[int] | None,
+) -> list[TagReference]:
+    """The tag references; each names a camera of this version (or none) and, when the rig's
+    config is known here (``fixed_ids``), one of its ``fixed_tags.ids``."""
     ids = {c.camera_id for c in cams}
     out = []
     for i, t in enumerate(given):
+        if fixed_ids is not None and t.tag_id not in fixed_ids:
+            listed = ", ".join(str(x) for x in sorted(fixed_ids)) or "none"
+            raise BadInput(
+                f"tag_references[{i}].tag_id: tag {t.tag_id} is not one of rig {rig.id!r}'s "
+                f"fixed_tags.ids ({listed}); drop that reference, or add the tag to "
+                "fixed_tags.ids in the rig config (and restart)",
+                details={
+                    "key": f"tag_references[{i}].tag_id",
+                    "value": t.tag_id,
+                    "fixed_tags": sorted(fixed_ids),
+                },
+            )
         if t.camera_id is not None and t.camera_id not in ids:
             raise BadInput(
                 f"tag_references[{i}].camera_id: {t.camera_id!r} is not a camera of this version "

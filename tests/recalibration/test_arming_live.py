@@ -17,6 +17,7 @@ from service.alerts.rules import Alert, AlertKind, Severity
 from service.api import create_app
 from service.cli import _register
 from service.cli import app as cli_app
+from service.client import CalwatchClient
 from service.config import load_settings
 from service.storage import Database
 
@@ -63,6 +64,10 @@ def test_a_drift_run_moves_the_robot_only_after_the_cli_arms_the_rig(
         r = cli.invoke(cli_app, [*args, "--disarm"])
         assert r.exit_code == 0 and "arm-1 disarmed" in r.output, r.output
         assert mgr.arm_status("arm-1")["armed"] is False
+        with CalwatchClient(url, "dev-read-token") as reader:
+            state = reader.arm_state("arm-1")
+        assert state["armed"] is False and state["held"] == "not_armed"
+        assert state["waiting_run"] is None and state["require_armed"] is True
         for bad in (["--arm", "-5"], ["--arm", "nan"], ["--arm", "10", "--disarm"]):
             r = cli.invoke(cli_app, [*args, *bad])
             assert r.exit_code == 2, (bad, r.output)

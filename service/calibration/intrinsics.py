@@ -1,14 +1,17 @@
 """ChArUco intrinsics for the pinhole (5), rational (8) and fisheye (4) models.
 
-The solve is OpenCV's (``calibrateCameraExtended``, ``fisheye.calibrate``); on top of it come
-the things a user needs to trust the result: 1-sigma standard deviations of every parameter
-(from the Jacobian of the final fit, scaled by the residual variance, the same estimate OpenCV
-gives for pinhole and that we compute the same way for fisheye), per-view errors, rejection of
-outlier views, a coverage grid of the image, and the verdict against 0.3 px (good) and 0.5 px
-(suspect).
+OpenCV's solve (``calibrateCameraExtended``, ``fisheye.calibrate``) gives the start, rejects
+outlier views and decides the rational model's held coefficients (F-test); Calwatch's own
+refinement (``intrinsics_refine``) then leaves out outlier corners one by one, fits the board's
+two-parameter warp when the data show one, and gives the 1-sigma of every parameter: formal
+(Jacobian and the inliers' residual variance) raised to the leave-views-out spread where that
+is larger than its own noise. On top come what a user needs to trust the result: per-view
+errors, a coverage grid of the image, the extrapolation report, the projection uncertainty at
+any pixel and the two halves' cross-validation (``intrinsics_uncertainty``), and the verdict
+against 0.3 px (good) and 0.5 px (suspect).
 
-``rms_px`` follows OpenCV: sqrt(mean over corners of |residual|^2), a 2-D error. With iid
-Gaussian corner noise of sigma px per axis it is about sigma * sqrt(2 * (1 - P / (2 N))) for
+``rms_px`` follows OpenCV: sqrt(mean over the inlier corners of |residual|^2), a 2-D error. With
+iid Gaussian corner noise of sigma px per axis it is about sigma * sqrt(2 * (1 - P / (2 N))) for
 P parameters and N corners.
 """
 

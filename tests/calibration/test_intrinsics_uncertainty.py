@@ -281,7 +281,9 @@ def _leave_out_spread(
     refinement) without each group of ``groups_of`` in turn: the grouped jackknife 1-sigma of
     each parameter."""
     M = len(frames.detections)
-    sub = IntrinsicsConfig(min_views=3, cross_validate=False, leave_out=False)
+    sub = IntrinsicsConfig(
+        min_views=3, cross_validate=False, leave_out=False, outlier_floor_px=10.0
+    )
     thetas = []
     for g in groups_of(M):
         keep = [i for i in range(M) if i not in set(g.tolist())]
@@ -300,58 +302,101 @@ def _leave_out_spread(
     return dict(zip(r.std_devs, sd, strict=True))
 
 
-def _real_sets() -> list[tuple[str, CharucoSpec, list[Path]]]:
+def _real_sets() -> list[tuple[str, str]]:
+    """(name, model) of every real intrinsics set present: the shared ChArUco sets, and those
+    of ``tests/data/real`` (chessboards, detected as ``real_sets`` does)."""
     sets = []
-    tut = SHARED_REAL / "opencv_charuco_tutorial"
-    if tut.is_dir():
-        sets.append(
-            (
-                "opencv_charuco_tutorial",
-                CharucoSpec(
-                    squares_x=5,
-                    squares_y=7,
-                    square_length_m=0.04,
-                    marker_length_m=0.02,
-                    dictionary="DICT_6X6_250",
-                ),
-                [tut / f"img_0{i}.jpg" for i in range(4)],
-            )
-        )
-    ind = SHARED_REAL / "industrial_calibration_charuco_handeye" / "images"
-    if ind.is_dir():
-        sets.append(
-            (
-                "industrial_calibration_charuco_handeye",
-                CharucoSpec(
-                    squares_x=5,
-                    squares_y=7,
-                    square_length_m=0.036195,
-                    marker_length_m=0.018256,
-                    dictionary="DICT_6X6_250",
-                ),
-                [ind / f"{i}.png" for i in range(16)],
-            )
-        )
+    if (SHARED_REAL / "opencv_charuco_tutorial").is_dir():
+        sets.append(("opencv_charuco_tutorial", "pinhole"))
+    if (SHARED_REAL / "industrial_calibration_charuco_handeye" / "images").is_dir():
+        sets.append(("industrial_calibration_charuco_handeye", "pinhole"))
+    # (the shared opencv_chessboard_stereo left images are Bouguet's left images: not repeated)
+    if (TESTS_REAL / "bouguet_stereo_example5").is_dir():
+        sets += [
+            ("bouguet_stereo_example5_left", "pinhole"),
+            ("bouguet_stereo_example5_right", "pinhole"),
+        ]
+    if (TESTS_REAL / "ros_fisheye_mono").is_dir():
+        sets.append(("ros_fisheye_mono", "fisheye"))
     return sets
+
+
+def _charuco(name: str) -> tuple[CharucoFrames, CharucoSpec]:
+    if name == "opencv_charuco_tutorial":
+        spec = CharucoSpec(
+            squares_x=5,
+            squares_y=7,
+            square_length_m=0.04,
+            marker_length_m=0.02,
+            dictionary="DICT_6X6_250",
+        )
+        paths = [SHARED_REAL / name / f"img_0{i}.jpg" for i in range(4)]
+    else:
+        spec = CharucoSpec(
+            squares_x=5,
+            squares_y=7,
+            square_length_m=0.036195,
+            marker_length_m=0.018256,
+            dictionary="DICT_6X6_250",
+        )
+        paths = [SHARED_REAL / name / "images" / f"{i}.png" for i in range(16)]
+    imgs = [cv2.imread(str(p)) for p in paths]
+    return detect_frames(imgs, spec, names=[p.name for p in paths]), spec
+
+
+def _chessboard(name: str) -> tuple[CharucoFrames, CharucoSpec]:
+    import json
+
+    from real_sets import chessboard_detection, chessboard_spec
+
+    if name.startswith("bouguet"):
+        d = TESTS_REAL / "bouguet_stereo_example5"
+        exp = json.loads((d / "expected.json").read_text())
+        side = name.rsplit("_", 1)[1]
+        files, inner, win, flags = [f"{side}{n}.jpg" for n in exp["pairs"]], (9, 6), 5, None
+    else:
+        d = TESTS_REAL / "ros_fisheye_mono"
+        exp = json.loads((d / "expected.json").read_text())
+        files, inner, win = list(exp["images"]), (6, 8), 3
+        flags = (
+            cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_FAST_CHECK + cv2.CALIB_CB_NORMALIZE_IMAGE
+        )
+    dets = [
+        chessboard_detection(d / f, inner, win, 0.1, *((flags,) if flags is not None else ()))
+        for f in files
+    ]
+    frames = CharucoFrames(
+        indices=tuple(range(len(dets))),
+        names=tuple(files),
+        detections=tuple(dets),
+        dropped=(),
+        image_size=dets[0].image_size,
+    )
+    return frames, chessboard_spec(inner, 1.0)
 
 
 REAL_SETS = _real_sets()
 
 
-@pytest.mark.skipif(not REAL_SETS, reason=f"the shared real data sets are absent ({SHARED_REAL})")
-@pytest.mark.parametrize("name", [s[0] for s in REAL_SETS] or ["none"])
-def test_sigma_is_within_2x_of_the_leave_out_spread_on_real_sets(name: str) -> None:
+@pytest.mark.skipif(
+    not REAL_SETS, reason=f"no real data sets: neither {SHARED_REAL} nor {TESTS_REAL} is present"
+)
+@pytest.mark.parametrize("name,model", REAL_SETS or [("none", "pinhole")])
+def test_sigma_is_within_2x_of_the_leave_out_spread_on_real_sets(name: str, model: str) -> None:
     """On each real set the reported 1-sigma of every intrinsic parameter is within x2 of the
-    leave-views-out spread measured by re-calibrating from scratch. Measured: tutorial (4 views)
-    0.57-1.05 (fx 75 px: with 4 views, leaving one out moves the focal length by tens of px);
-    industrial (14 views) 0.94-1.36."""
-    _, spec, paths = next(s for s in REAL_SETS if s[0] == name)
-    imgs = [cv2.imread(str(p)) for p in paths]
-    frames = detect_frames(imgs, spec, names=[p.name for p in paths])
-    r = calibrate_intrinsics(
-        frames, spec, "pinhole", config=IntrinsicsConfig(min_views=4, cross_validate=False)
-    )
+    leave-views-out spread measured by re-calibrating from scratch (OpenCV's solve and the
+    refinement, without each group of views in turn). Measured ratios: tutorial (4 views)
+    0.57-1.05 (fx 1-sigma 75 px: with 4 views, leaving one out moves the focal length by tens of
+    px); industrial (14 views) 0.76-1.36; Bouguet's left and right (13 views each) 0.76-1.03;
+    ROS fisheye (24 views) 0.53-0.96."""
+    if name in ("opencv_charuco_tutorial", "industrial_calibration_charuco_handeye"):
+        frames, spec = _charuco(name)
+    else:
+        frames, spec = _chessboard(name)
+    cfg = IntrinsicsConfig(min_views=4, cross_validate=False, outlier_floor_px=10.0)
+    r = calibrate_intrinsics(frames, spec, model, config=cfg)  # type: ignore[arg-type]
     assert r.std_devs_leave_out is not None
-    spread = _leave_out_spread(frames, spec, "pinhole", r)
-    ratios = {k: r.std_devs[k] / spread[k] for k in r.std_devs}
+    spread = _leave_out_spread(frames, spec, model, r)
+    ratios = {k: round(r.std_devs[k] / spread[k], 3) for k in r.std_devs}
+    print(name, ratios)
     assert all(0.5 <= v <= 2.0 for v in ratios.values()), ratios

@@ -28,6 +28,7 @@ from service.api.routes import (
 )
 from service.api.routes import gate as gate_routes
 from service.api.routes import metrics as metrics_routes
+from service.api.routes import sinks as sink_routes
 from service.config import Settings
 from service.storage import Database, head_revision
 
@@ -63,6 +64,7 @@ def create_app(*, settings: Settings, db: Database) -> FastAPI:
     app.include_router(calibrations.router)
     app.include_router(episodes.router)
     app.include_router(gate_routes.router)
+    app.include_router(sink_routes.router)
     app.include_router(alert_routes.router)
     app.include_router(drift.router)
     app.include_router(reports.router)

@@ -53,6 +53,9 @@ def _register() -> None:
 
     app.command("recalibrate")(recalibrate.recalibrate)
     app.command("validate")(recalibrate.validate)
+    from service.cli import alerts_cmd
+
+    app.add_typer(alerts_cmd.app, name="alerts")
 
 
 def main() -> None:

@@ -244,6 +244,20 @@ class CalwatchClient:
         """Whether automatic runs need an arm, the arm and until when, what holds a run."""
         return self._json("GET", f"/rigs/{_seg(rig)}/recalibrations/arm")
 
+    def alert_sinks(self) -> list[dict[str, Any]]:
+        """Every configured alert sink: ``name``, ``kind``, ``state`` (enabled|disabled),
+        ``held_events``, ``last_error``, ``disabled_at`` (role read)."""
+        path = "/alerts/sinks"
+        sinks = _field(self._json("GET", path), "sinks", f"GET {path}")
+        if not isinstance(sinks, list):
+            raise UnexpectedResponse(f"GET {path} answered sinks that are not a list")
+        return sinks
+
+    def enable_alert_sink(self, name: str) -> dict[str, Any]:
+        """Re-enable a sink a 410 disabled; its held events go out in order (role admin;
+        ``NotFound`` for a sink that is not configured)."""
+        return self._json("POST", f"/alerts/sinks/{_seg(name)}/enable")
+
     # -- lifetime -----------------------------------------------------------------------------
 
     def close(self) -> None:

@@ -209,6 +209,7 @@ class _Run:
             holdout=self.cfg.holdout,
             thresholds=env.thresholds,
             ee_tag=self._ee_tag(),
+            fk_accuracy=(env.rig.robot.fk_accuracy_mm, env.rig.robot.fk_accuracy_deg),
         )
         self.compute_s += env.timer() - t
         self._progress("validating", len(poses))

@@ -293,6 +293,7 @@ def solve_and_validate(
     holdout: int,
     thresholds: ValidationThresholds | None = None,
     ee_tag: EeTag | None = None,
+    fk_accuracy: tuple[float, float] = (0.1, 0.01),
 ) -> RigOutcome:
     """Solve the rig from the non-held-out poses and validate it on the held-out ones.
 
@@ -300,6 +301,7 @@ def solve_and_validate(
     are solved). Frames of another size than a camera's calibration use its intrinsics scaled
     to that size. A fixed camera that sees the board at fewer than half the poses but the
     ``ee_tag`` at 3 or more is solved from the tag instead (``method: ee_tag`` in the report).
+    ``fk_accuracy``: the robot's FK accuracy (mm, degrees; 1 sigma per axis) the solve models.
     Raises ``RecalibrationFailed`` when the solve itself cannot run.
     """
     th = thresholds or ValidationThresholds()
@@ -364,7 +366,15 @@ def solve_and_validate(
         for c in by_board
     ]
     try:
-        sol = solve_rig(rig_cams, Ts, solve_views, spec, board_parent="base")
+        sol = solve_rig(
+            rig_cams,
+            Ts,
+            solve_views,
+            spec,
+            board_parent="base",
+            robot_sigma_mm=fk_accuracy[0],
+            robot_sigma_deg=fk_accuracy[1],
+        )
     except BadInput as e:
         raise RecalibrationFailed(
             f"the rig solve could not run: {e.message}", details={"detections": counts}

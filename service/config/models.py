@@ -42,6 +42,10 @@ class RobotConfig(_Model):
     adapter: Literal["sim", "http", "none"] = "sim"
     base_url: str | None = None
     timeout_s: float = Field(default=30.0, gt=0)
+    #: The robot's forward-kinematics accuracy, 1 sigma per axis: it enters the rig solve (each
+    #: pose gets a correction of this size) and so the reported 1-sigma of every mounting.
+    fk_accuracy_mm: float = Field(default=0.1, gt=0, le=100.0)
+    fk_accuracy_deg: float = Field(default=0.01, gt=0, le=10.0)
 
     @model_validator(mode="after")
     def _http_needs_url(self) -> RobotConfig:

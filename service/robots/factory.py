@@ -17,7 +17,8 @@ from service.robots.protocol import RobotAdapter
 from service.robots.sim import ReachLimits, SimRobot
 
 ADAPTERS = ("sim", "http", "none")
-_KEYS = {"adapter", "base_url", "timeout_s"}
+#: fk_accuracy_mm/deg belong to the rig solve (service.recalibration), not to the adapter
+_KEYS = {"adapter", "base_url", "timeout_s", "fk_accuracy_mm", "fk_accuracy_deg"}
 
 
 def make_robot(

@@ -1,11 +1,14 @@
 """The delivery worker: takes due outbox entries, sends them through the sinks, records outcomes.
 
-It runs as its own scheduled job (one instance, coalescing; see :func:`install`), never inside
-a request or an analysis, so a slow receiver costs this job time and nothing else. Each run
-claims a batch (a lease: a claimed entry whose run dies is due again once the lease ends, which
-is how a restart resumes), sends with the sinks' bounded timeouts and stops sending once its
-time budget is spent, giving the rest back. Storage is reached through :class:`OutboxStore`
-inside a unit of work per step, and no transaction is held open while a request is in flight.
+It runs as a scheduled job, never inside a request or an analysis; the daemon gives each sink
+a worker of its own (:mod:`service.daemon.alerting`), so a slow receiver costs its own sink
+time and nothing else. Each run plans every lane of the sink (:mod:`service.alerts.ordering`:
+per (rig, camera, kind) one event at a time, in order, older moot ones superseded), claims the
+lanes' due heads (a lease: a claimed entry whose run dies is due again once the lease ends,
+which is how a restart resumes), sends with the sinks' bounded timeouts, and goes on with the
+next heads until nothing is due or its time budget is spent, giving the rest back. Storage is
+reached through :class:`OutboxStore` inside a unit of work per step, and no transaction is held
+open while a request is in flight.
 
 Delivery is at least once: an entry is marked delivered only after its receiver said 2xx, so a
 crash between the two resends it, under the same ``webhook-id``.

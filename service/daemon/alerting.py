@@ -17,6 +17,7 @@ from __future__ import annotations
 import functools
 import logging
 import threading
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -103,14 +104,16 @@ class SinkRunner:
             except Exception:
                 log.exception("alertmanager re-send to sink %s failed", self.name)
 
-    def close(self, timeout_s: float = 5.0) -> None:
-        """Stop after the run in progress (waits up to ``timeout_s`` for it)."""
+    def stop(self) -> None:
+        """Ask the worker to stop after the run in progress (returns at once)."""
         with self._lock:
             self._stop.set()
             self._wake.set()
-            thread = self._thread
+
+    def join(self, timeout_s: float) -> None:
+        thread = self._thread
         if thread is not None:
-            thread.join(timeout=timeout_s)
+            thread.join(timeout=max(0.0, timeout_s))
 
 
 @dataclass(slots=True, kw_only=True)
@@ -207,9 +210,13 @@ class Alerting:
                         now=uow.now(),
                     )
 
-    def close(self) -> None:
+    def close(self, timeout_s: float = 5.0) -> None:
+        """Stop every sink's worker (waiting up to ``timeout_s`` in all for runs in progress)."""
         for runner in self.runners.values():
-            runner.close()
+            runner.stop()
+        deadline = time.monotonic() + timeout_s
+        for runner in self.runners.values():
+            runner.join(deadline - time.monotonic())
         self.client.close()
 
 

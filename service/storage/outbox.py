@@ -4,10 +4,14 @@ A repository: it never commits. Writers add an event's entries inside the unit o
 changes the alert (so the change and its delivery commit together or not at all); the worker
 runs each of its steps in a unit of work of its own (:func:`outbox_units`).
 
-Rows are ``alert_outbox`` (one per event and sink, unique on ``(event_id, sink)``); a 410
-disables the sink in ``alert_sinks``. An entry's id, as the worker sees it, is the row's id as
-text. On PostgreSQL a claim skips rows another worker has locked, so two daemons sharing one
-database never send the same entry at the same time; on SQLite the write lock serialises them.
+Rows are ``alert_outbox`` (one per event and sink, unique on ``(event_id, sink)``), each with
+its ``lane`` (``<rig>/<camera>/<kind>``, :func:`service.alerts.ordering.lane_of`), a claim's
+``lease_until`` and, for an event a newer one made moot, ``superseded_by``; a 410 disables the
+sink in ``alert_sinks``, which also keeps each sink's last error and last delivery. An entry's
+id, as the worker sees it, is the row's id as text. On PostgreSQL a claim skips rows another
+worker has locked and re-checks that they are still unclaimed, and a supersession touches only
+an unclaimed row, so two daemons sharing one database never send the same entry at the same
+time nor one lane's events out of order; on SQLite the write lock serialises them.
 """
 
 from __future__ import annotations

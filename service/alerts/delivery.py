@@ -174,10 +174,12 @@ class DeliveryWorker:
                 )
         return report
 
-    def _claim(self, name: str, sink: Sink, report: RunReport) -> list[OutboxEntry]:
+    def _claim(self, name: str, sink: Sink, report: RunReport) -> list[list[OutboxEntry]]:
+        """Each lane's due entries in order (a prefix of each, up to ``batch_size`` in all)."""
         now = self.clock()
         with self.unit_of_work() as store:
-            ready: list[str] = []
+            lanes: list[list[str]] = []
+            room = self.batch_size
             for lp in plan(store.pending(name, now=now), ordering_of(sink)):
                 took = True
                 for s in lp.superseded:
@@ -185,27 +187,49 @@ class DeliveryWorker:
                         report.superseded.append(s.id)
                     else:
                         took = False
-                if took and lp.ready is not None:
-                    ready.append(lp.ready)
-            return list(store.claim(ready[: self.batch_size], now=now, lease_s=self.lease_s))
+                if took and lp.ready and room > 0:
+                    lanes.append(list(lp.ready[:room]))
+                    room -= len(lanes[-1])
+            wanted = [i for lane in lanes for i in lane]
+            claimed = {e.id: e for e in store.claim(wanted, now=now, lease_s=self.lease_s)}
+        out: list[list[OutboxEntry]] = []
+        for lane in lanes:
+            got: list[OutboxEntry] = []
+            for i in lane:
+                if i not in claimed:
+                    break  # another run took it: the rest of this lane must wait for it
+                got.append(claimed.pop(i))
+            if got:
+                out.append(got)
+        for e in claimed.values():  # claimed after a gap: not this run's to send
+            self._give_back(e, now, report, why="an earlier event of its lane is elsewhere")
+        return out
 
     def _run_sink(self, name: str, sink: Sink, started: float, report: RunReport) -> None:
         while self.clock() - started < self.time_budget_s:
-            entries = self._claim(name, sink, report)
-            if not entries:
+            lanes = self._claim(name, sink, report)
+            if not lanes:
                 return
             moved = False
-            for entry in entries:
-                now = self.clock()
-                if name in report.disabled_sinks:
-                    # held, not dropped: it goes out if an operator re-enables the sink
-                    self._give_back(entry, now, report, why="its sink is disabled (410 Gone)")
-                    continue
-                if now - started >= self.time_budget_s:
-                    self._give_back(entry, now, report, why="the run's time budget was spent")
-                    continue
-                outcome = self._attempt(sink, entry)
-                moved |= self._record(entry, outcome, report)
+            for lane in lanes:
+                blocked = False
+                for entry in lane:
+                    now = self.clock()
+                    if blocked:
+                        self._give_back(
+                            entry, now, report, why="an earlier event of its lane waits"
+                        )
+                        continue
+                    if name in report.disabled_sinks:
+                        # held, not dropped: it goes out if an operator re-enables the sink
+                        self._give_back(entry, now, report, why="its sink is disabled (410 Gone)")
+                        continue
+                    if now - started >= self.time_budget_s:
+                        self._give_back(entry, now, report, why="the run's time budget was spent")
+                        continue
+                    finished = self._record(entry, self._attempt(sink, entry), report)
+                    moved |= finished
+                    blocked = not finished
             if not moved or name in report.disabled_sinks:
                 return
 

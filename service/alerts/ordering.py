@@ -86,12 +86,16 @@ class Supersede:
 
 @dataclass(frozen=True, slots=True, kw_only=True)
 class LanePlan:
-    """What to do with one lane now: supersede these, then send ``ready`` (the new head) if
-    every supersession took (another run may have claimed one meanwhile)."""
+    """What to do with one lane now: supersede these, then send ``ready`` one after another,
+    in this order, stopping at the first that is not delivered or finished (the rest wait) -
+    provided every supersession took (another run may have claimed one meanwhile).
+
+    ``ready`` starts at the lane's head and holds the due entries that follow it without a gap.
+    """
 
     lane: str
     superseded: tuple[Supersede, ...] = ()
-    ready: str | None = None
+    ready: tuple[str, ...] = ()
 
 
 def plan(pending: Iterable[Pending], ordering: Ordering) -> list[LanePlan]:
@@ -102,7 +106,7 @@ def plan(pending: Iterable[Pending], ordering: Ordering) -> list[LanePlan]:
     out: list[LanePlan] = []
     for lane, entries in lanes.items():
         lp = _plan_lane(lane, entries, ordering)
-        if lp.superseded or lp.ready is not None:
+        if lp.superseded or lp.ready:
             out.append(lp)
     return out
 
@@ -124,8 +128,11 @@ def _plan_lane(lane: str, entries: Sequence[Pending], ordering: Ordering) -> Lan
                 gone.append(Supersede(id=e.id, by=later.event_id))
             else:
                 rest.append(e)
-    head = rest[0] if rest else None
-    ready = head.id if head is not None and head.due else None
-    if ready is None and not any(e.due for e in entries):
+    ready: list[str] = []
+    for e in rest:
+        if not e.due:
+            break
+        ready.append(e.id)
+    if not ready and not any(e.due for e in entries):
         gone = []  # nothing is due: leave the lane as it is until something is
-    return LanePlan(lane=lane, superseded=tuple(gone), ready=ready)
+    return LanePlan(lane=lane, superseded=tuple(gone), ready=tuple(ready))

@@ -117,7 +117,6 @@ class OutboxRepository:
                 OutboxEvent.event_id,
                 OutboxEvent.alert_id,
                 OutboxEvent.event_type,
-                OutboxEvent.payload,
                 OutboxEvent.next_attempt_at,
                 OutboxEvent.lease_until,
             )
@@ -127,19 +126,23 @@ class OutboxRepository:
         t = _dt(now)
         out = []
         for r in rows:
-            event = AlertEvent.from_json(r.payload)
             out.append(
                 Pending(
                     id=str(r.id),
-                    lane=r.lane or lane_of(event.alert),
+                    lane=r.lane or self._lane_of_row(r.id),
                     event_id=r.event_id,
-                    alert_id=event.alert.id,
+                    # an event's id is "<alert id>.firing|resolved" (service.alerts.events)
+                    alert_id=r.event_id.rsplit(".", 1)[0],
                     type=EventType(r.event_type),
                     due=r.next_attempt_at <= t,
                     leased=r.lease_until is not None and r.lease_until > t,
                 )
             )
         return out
+
+    def _lane_of_row(self, row_id: int) -> str:
+        payload = self.s.scalar(select(OutboxEvent.payload).where(OutboxEvent.id == row_id))
+        return lane_of(AlertEvent.from_json(payload or {}).alert)
 
     def supersede(self, entry_id: str, *, by: str, now: float) -> bool:
         result = self.s.execute(
@@ -202,9 +205,9 @@ class OutboxRepository:
         out: list[OutboxEntry] = []
         for sink in sinks:
             heads = [
-                lp.ready
+                lp.ready[0]
                 for lp in plan(self.pending(sink, now=now), Ordering.EVENTS)
-                if lp.ready is not None and not lp.superseded
+                if lp.ready and not lp.superseded
             ]
             out += self.claim(heads[: max(0, limit - len(out))], now=now, lease_s=lease_s)
         return out

@@ -342,3 +342,18 @@ def test_a_burst_of_one_lane_drains_in_one_run_in_order(n: int) -> None:
     # every firing had its resolved behind it, undelivered: only the resolved go out, in order
     assert rx.accepted == [f"{i}.resolved" for i in range(n)]
     assert len(report.superseded) == n
+
+
+def test_a_failing_head_stops_the_rest_of_its_lane_in_the_same_run() -> None:
+    """16.resolved and 19.firing are both due (the sink was down); 16.resolved fails: 19.firing,
+    claimed with it, is given back unsent."""
+    clock = FakeClock(T0)
+    rx = Receiver(lambda kind, event_id: 500 if event_id == "16.resolved" else 200)
+    outbox = InMemoryOutbox()
+    outbox.add(entries_for([resolved("16", T0 - 60.0, T0), firing("19", T0)], ["wh"], T0))
+    report = DeliveryWorker(
+        unit_of_work=outbox.unit_of_work, sinks={"wh": webhook(rx, clock)}, clock=clock
+    ).run_once()
+    assert rx.attempts == ["16.resolved"] and rx.accepted == []
+    assert report.rescheduled == ["16.resolved:wh"] and report.returned == ["19.firing:wh"]
+    assert outbox.rows["19.firing:wh"].entry.attempts == 0

@@ -55,6 +55,8 @@ BUDGETS: dict[str, tuple[float, bool]] = {
     "recalibration": (200.0, True),
     "render": (90.0, True),
     "robot": (60.0, False),
+    # quick: 5 minutes of the 6-camera rig (+ start-up, render, drain); full: the hour
+    "soak": (450.0, True),
     "stereo": (150.0, True),
 }
 #: the whole run's limit (issue 9: under 15 minutes), kept a minute clear of it

@@ -166,7 +166,7 @@ class EpisodeAnalyzer:
                 if now - self._last_staleness >= STALENESS_EVERY_S:
                     self._last_staleness = now
                     self.check_staleness()
-                if now - self._last_retention >= RETENTION_EVERY_S:
+                if now - self._last_retention >= self.retention_every_s():
                     self._last_retention = now
                     self.apply_retention()
             except Exception:
@@ -348,6 +348,13 @@ class EpisodeAnalyzer:
                         now=now,
                     )
         return stale_now
+
+    def retention_every_s(self) -> float:
+        """How often retention runs: hourly, or a tenth of the shortest retention period when
+        that is shorter (a retention of minutes is then kept to within a tenth of itself)."""
+        ing = self.settings.ingest
+        shortest_s = 86400.0 * min(ing.retention_days, ing.image_retention_days)
+        return min(RETENTION_EVERY_S, max(1.0, shortest_s / 10.0))
 
     def apply_retention(self) -> dict[str, int]:
         """Delete robot states and detections past ``ingest.retention_days`` and kept images

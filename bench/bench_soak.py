@@ -594,7 +594,7 @@ def soak(mode: Mode, label: str) -> list[dict[str, Any]]:
     _plot(
         samples,
         png,
-        f"calwatch soak ({label}): 6 x 720p cameras at 30 FPS, sample_hz 5, robot states "
+        f"calwatch soak ({label}): 6 x 720p cameras at 30 FPS, sample_hz 5,\nrobot states "
         f"100 Hz, episodes {mode.episode_s:.0f} s, retention {mode.retention_s / 60:.0f} min",
     )
     # checks

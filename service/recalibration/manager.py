@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
@@ -29,7 +30,13 @@ from service.alerts.episode_alerts import record_recalibration_failed
 from service.alerts.rules import DRIFT_KINDS
 from service.config import RigConfig, Settings
 from service.config.models import requires_arm
-from service.errors import BadInput, NotFound, RunInProgress
+from service.errors import (
+    BadInput,
+    InsufficientStorage,
+    NotFound,
+    RunInProgress,
+    Unavailable,
+)
 from service.recalibration.collector import FrameCollectors
 from service.recalibration.runner import RunEnv, execute_run, send_stop
 from service.recalibration.validation_run import make_validator, positions
@@ -45,6 +52,9 @@ log = logging.getLogger("calwatch.recalibration")
 Spawn = Callable[[Callable[[], None]], None]
 #: How often the daemon looks for drift alerts and due schedules (s).
 POLL_S = 15.0
+#: A crashed run is ended ``interrupted`` once the database answers, tried for this long (s).
+CRASH_END_WITHIN_S = 600.0
+CRASH_RETRY_S = 1.0
 
 
 def thread_spawn(work: Callable[[], None]) -> None:
@@ -252,8 +262,40 @@ class Recalibrations:
                 self.validator(env, run)
             else:
                 execute_run(env, run)
-        except Exception:  # a run's own failures end the run; this is the last resort
+        except Exception as e:  # a run's own failures end the run; this is the last resort
             log.exception("run %s of %s crashed", run.id, run.rig_id)
+            self._end_crashed(run, e)
+
+    def _end_crashed(self, run: RunRecord, e: Exception) -> None:
+        """End a crashed run ``interrupted`` (robot stopped), retrying while the database is
+        away: a run whose failure could not be written (the database restarted mid-run) must
+        not stay mid-way, holding the rig's 409, until the next restart."""
+        stopped = send_stop(self.robots.get(run.rig_id))
+        message = f"the run stopped on an error it could not record ({e}); start a new run"
+        error: dict[str, Any] = {
+            "code": "interrupted",
+            "message": message,
+            "details": {"cause": type(e).__name__},
+            "stop_sent": stopped,
+        }
+        deadline = time.monotonic() + CRASH_END_WITHIN_S
+        while True:
+            try:
+                with self.db.write() as uow:
+                    uow.recalibrations.finish(run.id, state="interrupted", error=error)
+                    record_recalibration_failed(
+                        uow, rig_id=run.rig_id, run_id=run.id, error=message, now=uow.now()
+                    )
+            except RunFinished:
+                return  # it was ended after all
+            except (Unavailable, InsufficientStorage):
+                if time.monotonic() > deadline:
+                    log.error("run %s of %s stays unfinished until a restart", run.id, run.rig_id)
+                    return
+                threading.Event().wait(CRASH_RETRY_S)
+                continue
+            log.warning("crashed run %s of %s ended interrupted", run.id, run.rig_id)
+            return
 
     # -- start-up -----------------------------------------------------------------------------
 

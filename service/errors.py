@@ -13,7 +13,8 @@
     ├── NotFound                       404  not_found
     ├── Conflict                       409  conflict
     │   ├── RecordingBlocked           409  recording_blocked
-    │   └── RunInProgress              409  recalibration_running
+    │   ├── RunInProgress              409  recalibration_running
+    │   └── EpisodeClosed              409  episode_closed     (a frame after its episode ended)
     ├── QueueFull                      429  queue_full         (carries retry_after_s)
     ├── InsufficientStorage            507  insufficient_storage
     ├── Unavailable                    503  unavailable
@@ -118,6 +119,13 @@ class RecordingBlocked(Conflict):
 
 class RunInProgress(Conflict):
     code = "recalibration_running"
+
+
+class EpisodeClosed(Conflict):
+    """A frame for an episode that has ended (analysing or analysed): it would enter no
+    verdict."""
+
+    code = "episode_closed"
 
 
 class QueueFull(CalwatchError):

@@ -111,7 +111,7 @@ def build(
     pipeline = build_pipeline(settings, db, collectors=collectors)
     app.state.ingest = pipeline
     app.state.collectors = pipeline.collectors
-    app.state.on_episode_ended = pipeline.analyzer.notify
+    app.state.on_episode_ended = pipeline.episode_ended  # caches it closed, then notifies
     app.router.on_startup.append(pipeline.start)
     app.router.on_shutdown.append(pipeline.stop)
     app.state.metrics_render = metrics_exposition(settings, db, pipeline)

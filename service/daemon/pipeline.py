@@ -34,7 +34,14 @@ from service.daemon.analysis import EpisodeAnalyzer, tag_json
 from service.daemon.images import check_integrity, decode_gray, image_header
 from service.daemon.metrics import DETECTION_SECONDS
 from service.daemon.tag_detection import detect_frame_tags, detection_settings
-from service.errors import BadInput, CalwatchError, NotFound, QueueFull, Unavailable
+from service.errors import (
+    BadInput,
+    CalwatchError,
+    EpisodeClosed,
+    NotFound,
+    QueueFull,
+    Unavailable,
+)
 from service.monitoring.led import LedRegion, led_intensity
 from service.storage import Database
 from service.storage.repos.frames import EpisodeRef, FrameIndex
@@ -54,6 +61,9 @@ UNAVAILABLE_RETRY_S = 1.0
 #: predicted-region search.
 FK_MATCH_S = 0.05
 REQUEUE_RETRY_S = 5.0
+#: Episodes remembered as closed (ended), the oldest forgotten first; an ended episode never
+#: records again, so what this holds stays true.
+CLOSED_EPISODES_KEPT = 4096
 
 
 class FrameCollectors(Protocol):
@@ -119,6 +129,39 @@ class _Sampler:
             self._highest[key] = max(t_s, self._highest.get(key, t_s))
 
 
+class _ClosedEpisodes:
+    """The (rig, episode id) of episodes known to have ended: a frame naming one is
+    refused from this dict alone, before sampling, with no query. Filled when an episode ends
+    in this process and when a frame's commit finds its episode ended (another daemon ended
+    it, or it ended before a restart); that commit-time look-up is the one the row needed
+    anyway, and is what refuses a frame the cache does not know about yet."""
+
+    def __init__(self, kept: int = CLOSED_EPISODES_KEPT) -> None:
+        self._ended: dict[tuple[str, str], None] = {}  # insertion-ordered: oldest first
+        self._kept = kept
+        self._lock = threading.Lock()
+
+    def add(self, rig_id: str, episode_id: str) -> None:
+        with self._lock:
+            self._ended[(rig_id, episode_id)] = None
+            while len(self._ended) > self._kept:
+                del self._ended[next(iter(self._ended))]
+
+    def check(self, rig_id: str, episode_id: str) -> None:
+        """Raise :class:`EpisodeClosed` if the episode is known to have ended."""
+        if (rig_id, episode_id) in self._ended:
+            raise _closed(rig_id, episode_id)
+
+
+def _closed(rig_id: str, episode_id: str) -> EpisodeClosed:
+    return EpisodeClosed(
+        f"episode {episode_id!r} of rig {rig_id!r} has ended (GET /v1/rigs/{rig_id}/episodes/"
+        f"{episode_id} gives its status): a frame sent now would enter no verdict; send an "
+        "episode's frames before ending it, and a later recording's under its own episode_id",
+        details={"rig_id": rig_id, "episode_id": episode_id},
+    )
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
 class _Row:
     """An acknowledged-to-be frame's row; its file is written and renamed, its directory not
@@ -148,16 +191,17 @@ class _GroupCommit:
     Request threads write and fsync their files concurrently, then call :meth:`commit`. One of
     them at a time is the committer (leader): it takes every row waiting, fsyncs their
     directories once each (after every rename, before the commit), inserts the rows in one
-    transaction (each row's episode looked up there, so a frame costs no session of its own)
-    and commits once, then wakes the others, whose rows were in its batch or wait
+    transaction (each row's episode looked up there, so a frame costs no session of its own;
+    a row whose episode has ended is refused 409 ``episode_closed``) and commits once, then wakes the others, whose rows were in its batch or wait
     for the next leader. Each caller returns only once its row is committed, or raises its
     batch's error; a duplicate ``frame_uid`` (IntegrityError) makes the batch commit its rows
     one by one, so only the duplicate's caller sees it.
     """
 
-    def __init__(self, db: Database, spool: Spool) -> None:
+    def __init__(self, db: Database, spool: Spool, closed: _ClosedEpisodes | None = None) -> None:
         self._db = db
         self._spool = spool
+        self._closed = closed if closed is not None else _ClosedEpisodes()
         self._cv = threading.Condition()
         self._waiting: list[_Pending] = []
         self._leading = False
@@ -219,6 +263,11 @@ class _GroupCommit:
                 except NotFound as e:
                     p.error = e
                     continue
+                if episode is not None and episode.status != "recording":
+                    # ended (analyzing) or analysed: the frame would enter no verdict
+                    self._closed.add(r.rig_id, episode.episode_id)
+                    p.error = _closed(r.rig_id, episode.episode_id)
+                    continue
                 kept.append(p)
                 rows.append(
                     {
@@ -271,7 +320,8 @@ class Pipeline:
         self._threads: list[threading.Thread] = []
         self._rate_s = 0.05  # running mean of seconds per frame, for Retry-After
         self._sampler = _Sampler({})  # filled from the database at start
-        self._commits = _GroupCommit(db, spool)
+        self._closed = _ClosedEpisodes()
+        self._commits = _GroupCommit(db, spool, self._closed)
 
     # -- lifecycle ----------------------------------------------------------------------------
 
@@ -349,6 +399,19 @@ class Pipeline:
 
     # -- ingest (the frames endpoint) ---------------------------------------------------------
 
+    def episode_ended(self, episode_pk: int) -> None:
+        """An episode ended (the end route): its frames are refused from now on, and its
+        analysis runs once no frame of it is queued."""
+        try:
+            with self.db.read() as uow:
+                ep = uow.frames.episode_by_pk(episode_pk)
+        except Exception as e:  # the end is committed; a frame's commit still finds it ended
+            log.warning("ended episode %d not cached (%s)", episode_pk, type(e).__name__)
+            ep = None
+        if ep is not None and ep.ended:
+            self._closed.add(ep.rig_id, ep.episode_id)
+        self.analyzer.notify(episode_pk)
+
     def meta(
         self, camera_id: str, timestamp: float, episode_id: str | None, frame_id: str | None
     ) -> FrameMeta:
@@ -387,6 +450,8 @@ class Pipeline:
             with self.db.connection(write=False) as conn:
                 if FrameIndex(conn).uid_seen(rig_id, meta.frame_id):
                     return FrameAck(frame_id=uid, status="queued")
+        if meta.episode_id is not None:  # one dict look-up: refused whether or not sampled
+            self._closed.check(rig_id, meta.episode_id)
         collecting = self.collectors is not None and self.collectors.wants(
             rig_id, cam.id, meta.timestamp
         )

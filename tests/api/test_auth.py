@@ -24,6 +24,7 @@ SAMPLE_PARAMS = {
     "alert_id": "1",
     "job_id": "1",
     "run": "1",
+    "name": "log",  # an alert sink (routes/sinks.py)
 }
 
 

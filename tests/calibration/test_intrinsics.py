@@ -17,7 +17,12 @@ from calib_sim import (
     synthetic_intrinsics_detections,
 )
 
-from service.calibration.intrinsics import IntrinsicsResult, NotEnoughViews, calibrate_intrinsics
+from service.calibration.intrinsics import (
+    IntrinsicsConfig,
+    IntrinsicsResult,
+    NotEnoughViews,
+    calibrate_intrinsics,
+)
 from service.vision.camera import CameraModel
 from service.vision.charuco import CharucoDetection, CharucoFrames, detect_frames
 from service.vision.targets import CharucoSpec
@@ -204,7 +209,14 @@ def _synthetic(model: str, seed: int) -> tuple[CameraModel, IntrinsicsResult]:
     if (model, seed) not in _SYNTHETIC:
         dets, cam = synthetic_intrinsics_detections(seed, model, (1280, 720), NOISE_PX)
         frames = _as_frames(dets)
-        r = calibrate_intrinsics(frames, INTRINSICS_SPEC, model)  # type: ignore[arg-type]
+        # the two halves' cross-validation is tested in test_intrinsics_uncertainty.py; here it
+        # would only double the time
+        r = calibrate_intrinsics(
+            frames,
+            INTRINSICS_SPEC,
+            model,  # type: ignore[arg-type]
+            config=IntrinsicsConfig(cross_validate=False),
+        )
         _SYNTHETIC[(model, seed)] = (cam, r)
     return _SYNTHETIC[(model, seed)]
 
@@ -326,8 +338,6 @@ def test_opencv_tutorial_matches_published() -> None:
         dictionary="DICT_6X6_250",
     )
     imgs = [cv2.imread(str(REAL / "opencv_charuco_tutorial" / n)) for n in exp["images"]]
-    from service.calibration.intrinsics import IntrinsicsConfig
-
     r = calibrate_intrinsics(imgs, spec, "pinhole", config=IntrinsicsConfig(min_views=4))
     # README: with four views expect about 1 % agreement on focal length.
     assert abs(r.camera.fx / exp["fx"] - 1) < 0.015
@@ -365,8 +375,6 @@ def test_opencv_chessboard_left_matches_published() -> None:
         dropped=(),
         image_size=(640, 480),
     )
-    from service.calibration.intrinsics import IntrinsicsConfig
-
     # OpenCV's own estimator (no corner rejection, a flat board) reproduces the published values
     # at their tolerances
     plain = calibrate_intrinsics(

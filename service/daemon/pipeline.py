@@ -38,6 +38,7 @@ from service.errors import (
     BadInput,
     CalwatchError,
     EpisodeClosed,
+    InsufficientStorage,
     NotFound,
     QueueFull,
     Unavailable,
@@ -541,10 +542,10 @@ class Pipeline:
             retry = False
             try:
                 episode_pk = self.process(pk, image)
-            except Unavailable:
-                # the database is away: the frame stays queued (in memory and in its row) and
-                # is tried again once it answers, not left until the next restart
-                log.warning("frame %d: the database does not answer; retrying", pk)
+            except (Unavailable, InsufficientStorage) as e:
+                # the database is away or its disk is full: the frame stays queued (in memory
+                # and in its row) and is tried again once it answers, not left until a restart
+                log.warning("frame %d: %s; retrying", pk, e.message)
                 retry = True
                 episode_pk = None
             except Exception:

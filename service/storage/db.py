@@ -20,7 +20,7 @@ from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.alerts.policy import AlertPolicy
-from service.errors import Unavailable
+from service.errors import InsufficientStorage, Unavailable
 from service.storage.uow import UnitOfWork
 
 #: Milliseconds a SQLite writer waits for the lock before giving up.
@@ -139,9 +139,22 @@ class Database:
         self.engine.dispose()
 
 
+_SQLITE_FULL = 13
+_PG_DISK_FULL = "53100"
+
+
+def _disk_full(orig: BaseException | None) -> bool:
+    """Whether a driver error says the database's disk is full (SQLITE_FULL, SQLSTATE 53100)."""
+    if getattr(orig, "sqlstate", None) == _PG_DISK_FULL:
+        return True
+    code = getattr(orig, "sqlite_errorcode", None)
+    return code == _SQLITE_FULL or "database or disk is full" in str(orig)
+
+
 @contextmanager
 def _unreachable_is_unavailable(db: Database) -> Iterator[None]:
-    """Turn "the database server is not there" into 503 ``unavailable``.
+    """Turn "the database server is not there" into 503 ``unavailable``, and "its disk is
+    full" into 507 ``insufficient_storage``.
 
     PostgreSQL: connection refused, the server shut down or restarted (the pool pre-pings, so
     the next unit of work after it is back gets a fresh connection). SQLite: a lock held past
@@ -150,6 +163,13 @@ def _unreachable_is_unavailable(db: Database) -> Iterator[None]:
     try:
         yield
     except (OperationalError, InterfaceError) as e:
+        if _disk_full(e.orig):
+            raise InsufficientStorage(
+                f"the database's disk is full ({db.dialect}: {str(e.orig).splitlines()[0]}); "
+                "free disk space where the database keeps its files, then retry: this request "
+                "was not stored",
+                details={"database": db.dialect},
+            ) from e
         raise Unavailable(
             f"the database ({db.dialect}) is not answering ({type(e.orig).__name__}); "
             "retry shortly",

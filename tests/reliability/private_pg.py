@@ -46,11 +46,12 @@ def unavailable_reason() -> str | None:
 class PrivatePostgres:
     """``initdb`` + ``pg_ctl`` on a free port, trust auth, sockets in its own directory."""
 
-    def __init__(self) -> None:
+    def __init__(self, base_dir: Path | None = None) -> None:
+        """``base_dir``: where its directory is made (e.g. a small disk); default the temp dir."""
         bin_dir = _bin_dir()
         assert bin_dir is not None
         self.bin = bin_dir
-        self.dir = Path(tempfile.mkdtemp(prefix="calwatch-pg-"))
+        self.dir = Path(tempfile.mkdtemp(prefix="calwatch-pg-", dir=base_dir))
         self.data = self.dir / "data"
         self.log = self.dir / "server.log"
         self.port = rh.free_port()

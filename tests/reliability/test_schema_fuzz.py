@@ -1,6 +1,7 @@
 """Schemathesis over the WHOLE OpenAPI schema, multipart included: no input gives a 5xx.
 
-``tests/api/test_schemathesis.py`` runs a few examples per operation. This run, on SQLite:
+``tests/api/test_schemathesis.py`` runs a few examples per operation. This run, on SQLite and
+PostgreSQL:
 
 - every operation of the schema (asserted: the list is the schema's, none skipped), positive
   and negative cases, and cases aimed at ids that exist (rig, version, episode, camera, alert),
@@ -39,14 +40,10 @@ PUBLIC = {"/healthz", "/readyz"}
 
 
 @pytest.fixture
-def daemon(tmp_path: Path) -> Iterator[Daemon]:
+def daemon(tmp_path: Path, db_url: str) -> Iterator[Daemon]:
+    """On SQLite and PostgreSQL (``db_url``, tests/conftest.py)."""
     s = load_settings(rh.ROOT / "config" / "example.yaml", {})
-    s = s.model_copy(
-        update={
-            "database_url": f"sqlite:///{tmp_path}/fuzz.db",
-            "spool_dir": str(tmp_path / "spool"),
-        }
-    )
+    s = s.model_copy(update={"database_url": db_url, "spool_dir": str(tmp_path / "spool")})
     d = build(s)
     try:
         yield d

@@ -15,7 +15,7 @@ daemon built from a config whose ``wrist`` camera rides on link ``head``:
   answer is below 500 with API.md's error body where it is JSON, and both pages answer 200
   some of the time and 401 some of the time.
 
-Bounded: ``EXAMPLES`` examples per strategy, derandomized.
+Bounded: ``EXAMPLES`` (``PAGE_EXAMPLES`` for the pages) examples, derandomized.
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ from service.config import load_settings
 from service.daemon import Daemon, build
 
 EXAMPLES = 60
+PAGE_EXAMPLES = 30  # each renders a page: ~0.4 s
 RIG = "rig-01"
 LINK = "head"
 
@@ -186,7 +187,6 @@ _query = st.dictionaries(
 _accept = st.sampled_from(["text/html", "*/*", "application/json", "text/html;q=0.1", ""])
 
 
-@pytest.mark.slow
 def test_html_pages_never_give_a_5xx(daemon: Daemon) -> None:
     failures: list[str] = []
     statuses: Counter[tuple[str, int]] = Counter()
@@ -203,7 +203,7 @@ def test_html_pages_never_give_a_5xx(daemon: Daemon) -> None:
             episode=_ids,
             t=st.floats(rh.T0 - 10, rh.T0 + 1e5),
         )
-        @FUZZ
+        @settings(FUZZ, max_examples=PAGE_EXAMPLES)
         def run(
             page: str,
             query: dict[str, str],

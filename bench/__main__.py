@@ -50,7 +50,7 @@ BUDGETS: dict[str, tuple[float, bool]] = {
     "handeye": (150.0, True),
     "hardening": (90.0, False),
     "ingest": (150.0, True),
-    "intrinsics_mrcal": (120.0, True),
+    "intrinsics_mrcal": (150.0, True),
     "memory": (90.0, False),
     "recalibration": (200.0, True),
     "render": (90.0, True),

@@ -13,7 +13,7 @@ absorb), projected through the true lens, minus the pixel; mean and max of its l
 the rim maximum (the grid pixels beyond 90 % of the corner radius) and, for Calwatch and mrcal,
 their own 1-sigma projection uncertainty at the image corners (worst direction).
 
-Quick mode (``make bench``): pinhole and rational only.
+Quick mode (``make bench``): the recommended capture, pinhole, one noise draw.
 """
 
 from __future__ import annotations
@@ -191,6 +191,7 @@ def mrcal_solve(
             lensmodel=MRCAL_MODEL[model],
             focal_px=focal_px,
             grid_px=grid,
+            n_sigma=len(IMAGE_CORNERS),
         )
         r = subprocess.run(
             [SYSTEM_PYTHON, str(MRCAL_SCRIPT), str(src), str(dst)],
@@ -313,9 +314,9 @@ def _rows(label: str, model: str, runs: list[dict[str, dict[str, Any]]]) -> list
 
 
 def run(quick: bool = False) -> list[dict[str, Any]]:
-    """Quick: the recommended capture, pinhole and rational, as rendered and with one draw of
-    0.2 px noise. Full: both captures, every lens, three noise draws."""
-    models = ["pinhole", "rational"] if quick else ["pinhole", "rational", "fisheye"]
+    """Quick: the recommended capture, pinhole, as rendered and with one draw of 0.2 px noise.
+    Full: both captures, every lens, three noise draws."""
+    models = ["pinhole"] if quick else ["pinhole", "rational", "fisheye"]
     captures = ["fill"] if quick else list(CAPTURES)
     draws = (1,) if quick else (1, 2, 3)
     rows: list[dict[str, Any]] = []

@@ -5,8 +5,8 @@ x, y, weight per board corner (weight -1 where the corner was not detected), ``s
 ``spacing_m``, ``lensmodel`` (e.g. ``LENSMODEL_OPENCV5``), ``focal_px`` (the seed's focal length)
 and ``grid_px`` (N, 2): pixels whose rays (N, 3) mrcal's model gives back in OUT (``rays``),
 beside ``intrinsics``, ``calobject_warp_m`` (2,), ``n_outliers``, ``rms_px`` and
-``worst_sigma_px`` (N,): mrcal's projection uncertainty (worst direction, 1-sigma) at each pixel of
-``grid_px``, from its own noise estimate.
+``worst_sigma_px`` (N,): mrcal's projection uncertainty (worst direction, 1-sigma) at the last
+``n_sigma`` pixels of ``grid_px`` (all when absent; NaN elsewhere), from its own noise estimate.
 
 The staging follows mrcal-calibrate-cameras: seed (``seed_stereographic``), then frames only,
 then the core, then everything with outlier rejection and the board-warp term. mrcal 2.2's
@@ -94,11 +94,14 @@ def main(src: str, dst: str) -> None:
         ),
         icam_intrinsics=0,
     )
+    n_sigma = int(z["n_sigma"]) if "n_sigma" in z.files else len(grid)
+    sigma = np.full(len(grid), np.nan)
     try:
-        sigma = mrcal.projection_uncertainty(rays, model=model, what="worstdirection-stdev")
+        sigma[len(grid) - n_sigma :] = mrcal.projection_uncertainty(
+            rays[len(grid) - n_sigma :], model=model, what="worstdirection-stdev"
+        )
     except Exception as e:  # the figure is optional; say why it is absent
         sys.stderr.write(f"mrcal projection_uncertainty failed: {e}\n")
-        sigma = np.full(len(grid), np.nan)
     np.savez(
         dst,
         intrinsics=inputs["intrinsics"][0],

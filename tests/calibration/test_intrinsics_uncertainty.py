@@ -318,6 +318,8 @@ def _real_sets() -> list[tuple[str, str]]:
         ]
     if (TESTS_REAL / "ros_fisheye_mono").is_dir():
         sets.append(("ros_fisheye_mono", "fisheye"))
+    if (TESTS_REAL / "ros_fisheye_stereo").is_dir():
+        sets += [("ros_fisheye_stereo_left", "fisheye"), ("ros_fisheye_stereo_right", "fisheye")]
     return sets
 
 
@@ -354,6 +356,11 @@ def _chessboard(name: str) -> tuple[CharucoFrames, CharucoSpec]:
         exp = json.loads((d / "expected.json").read_text())
         side = name.rsplit("_", 1)[1]
         files, inner, win, flags = [f"{side}{n}.jpg" for n in exp["pairs"]], (9, 6), 5, None
+    elif name.startswith("ros_fisheye_stereo"):
+        d = TESTS_REAL / "ros_fisheye_stereo"
+        exp = json.loads((d / "expected.json").read_text())
+        side = name.rsplit("_", 1)[1]
+        files, inner, win, flags = [f"{side}-{n}.png" for n in exp["pairs"]], (6, 8), 5, None
     else:
         d = TESTS_REAL / "ros_fisheye_mono"
         exp = json.loads((d / "expected.json").read_text())
@@ -377,11 +384,37 @@ def _chessboard(name: str) -> tuple[CharucoFrames, CharucoSpec]:
 
 REAL_SETS = _real_sets()
 
+#: what does not hold yet, measured
+_XFAIL = {
+    "ros_fisheye_stereo_left": (
+        "the reference itself cannot be computed: re-calibrating from scratch without one group "
+        "of the 12 views fails in cv2.fisheye.calibrate ('Too few image points can be undistorted "
+        "to estimate the initial pose'), so there is no leave-out spread to compare with"
+    ),
+    "ros_fisheye_stereo_right": (
+        "measured ratios 0.36-0.77 (cy 0.36, k1-k4 0.50-0.51, fx 0.66): the calibration's own "
+        "leave-out solves (warm-started, the corners' inlier flags and the warp decision kept) "
+        "give cy 0.63 px against 1.74 px re-solved from scratch (which redo the corner rejection, "
+        "91 of 576 corners here, and the warp test, p 1e-118, on each subset)"
+    ),
+}
+
+
+def _real_params() -> list[object]:
+    if not REAL_SETS:
+        return [("none", "pinhole")]
+    return [
+        pytest.param(n, m, marks=pytest.mark.xfail(strict=True, reason=_XFAIL[n]))
+        if n in _XFAIL
+        else (n, m)
+        for n, m in REAL_SETS
+    ]
+
 
 @pytest.mark.skipif(
     not REAL_SETS, reason=f"no real data sets: neither {SHARED_REAL} nor {TESTS_REAL} is present"
 )
-@pytest.mark.parametrize("name,model", REAL_SETS or [("none", "pinhole")])
+@pytest.mark.parametrize("name,model", _real_params())
 def test_sigma_is_within_2x_of_the_leave_out_spread_on_real_sets(name: str, model: str) -> None:
     """On each real set the reported 1-sigma of every intrinsic parameter is within x2 of the
     leave-views-out spread measured by re-calibrating from scratch (OpenCV's solve and the

@@ -38,6 +38,7 @@ from calib_sim import (
     camera_model,
     intrinsics_poses,
     random_X,
+    with_noise,
 )
 
 from service.calibration.intrinsics import calibrate_intrinsics
@@ -89,21 +90,6 @@ def render_capture(
         im = render_frame(scene, "cam", T_bee, 0.0, np.random.default_rng([seed, 5, i]))
         dets.append(detect_charuco(im, spec))
     return dets, cam
-
-
-def with_noise(dets: list[CharucoDetection], noise_px: float, seed: int) -> list[CharucoDetection]:
-    """``dets`` plus iid Gaussian noise of ``noise_px`` per axis (a real detector's level; the
-    renderer's corners are ~0.05 px good)."""
-    rng = np.random.default_rng([seed, 77])
-    return [
-        CharucoDetection(
-            ids=d.ids,
-            corners_px=d.corners_px + rng.normal(size=d.corners_px.shape) * noise_px,
-            n_markers=d.n_markers,
-            image_size=d.image_size,
-        )
-        for d in dets
-    ]
 
 
 def image_grid(cam: CameraModel, step_px: float = 20.0) -> np.ndarray:

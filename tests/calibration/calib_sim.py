@@ -105,6 +105,21 @@ def board_poses_in_camera(
     return out
 
 
+def with_noise(dets: list[CharucoDetection], noise_px: float, seed: int) -> list[CharucoDetection]:
+    """``dets`` with iid Gaussian noise of ``noise_px`` per axis added to every corner (a real
+    detector's level; the renderer's corners are ~0.05 px good). Same ``seed``, same noise."""
+    rng = np.random.default_rng([seed, 77])
+    return [
+        CharucoDetection(
+            ids=d.ids,
+            corners_px=d.corners_px + rng.normal(size=d.corners_px.shape) * noise_px,
+            n_markers=d.n_markers,
+            image_size=d.image_size,
+        )
+        for d in dets
+    ]
+
+
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
 class Views:
     """Rendered views: images, their robot poses (as reported), and the truth."""
@@ -123,18 +138,7 @@ class Views:
         """Detections of the rendered images, plus iid Gaussian noise of ``noise_px`` per axis
         (the renderer's corners are ~0.05 px good; real ones are several times worse)."""
         dets = [detect_charuco(im, self.spec) for im in self.images]
-        if noise_px <= 0:
-            return dets
-        rng = np.random.default_rng([seed, 77])
-        return [
-            CharucoDetection(
-                ids=d.ids,
-                corners_px=d.corners_px + rng.normal(size=d.corners_px.shape) * noise_px,
-                n_markers=d.n_markers,
-                image_size=d.image_size,
-            )
-            for d in dets
-        ]
+        return dets if noise_px <= 0 else with_noise(dets, noise_px, seed)
 
     def truth_px(self, i: int) -> tuple[NDArray[np.int64], Array]:
         return board_corners_px(self.scene, self.camera_id, self.T_base_ee_true[i], 0.0)

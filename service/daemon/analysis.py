@@ -213,7 +213,10 @@ class EpisodeAnalyzer:
             # the version's tag_references include those established for it since
             dets = uow.detections.of_episode(episode_pk)
             t, T = uow.robot_states.between(
-                ep.rig_id, ep.started_at - STATE_MARGIN_S, ep.ended_at + STATE_MARGIN_S
+                ep.rig_id,
+                ep.started_at - STATE_MARGIN_S,
+                ep.ended_at + STATE_MARGIN_S,
+                arrival_order=True,
             )
             history: dict[str, list[float | None]] = {}
             if version is not None and rig is not None:
@@ -239,7 +242,11 @@ class EpisodeAnalyzer:
                 )
                 for d in dets
             ]
-            robot = RobotTrajectory.from_states(t, T) if t.size >= 2 else None
+            # in arrival order: a step of the robot's clock is found, and the time it covered
+            # twice left out (RobotTrajectory.from_arrivals); the metrics say so
+            robot = RobotTrajectory.from_arrivals(t, T) if t.size >= 2 else None
+            if robot is not None and robot.times_s.size < 2:
+                robot = None
             ee_tag = (
                 EeTag(
                     tag_id=rig.ee_tag.id, size_m=rig.ee_tag.size, T_ee_tag=rig.ee_tag.T_ee_tag.T()
@@ -356,22 +363,38 @@ class EpisodeAnalyzer:
         shortest_s = 86400.0 * min(ing.retention_days, ing.image_retention_days)
         return min(RETENTION_EVERY_S, max(1.0, shortest_s / 10.0))
 
-    def apply_retention(self) -> dict[str, int]:
-        """Delete robot states and detections past ``ingest.retention_days`` and kept images
-        past ``ingest.image_retention_days`` (metrics and versions are kept)."""
+    def apply_retention(self, *, frame_batch: int = 5000) -> dict[str, int]:
+        """Delete robot states and detections past ``ingest.retention_days``, kept images
+        past ``ingest.image_retention_days``, then finished frame rows past
+        ``ingest.retention_days`` (image gone, no detection left, episode analysed; each
+        camera's newest row kept), ``frame_batch`` rows a transaction so no lock is held
+        long. Metrics and versions are kept."""
         ing = self.settings.ingest
         now_s = self.clock()
         now = datetime.fromtimestamp(now_s, UTC)
+        cutoff = now - timedelta(days=ing.retention_days)
         with self.db.write() as uow:
-            states = uow.robot_states.delete_received_before(
-                now - timedelta(days=ing.retention_days)
-            )
-            dets = uow.detections.delete_before(now - timedelta(days=ing.retention_days))
+            states = uow.robot_states.delete_received_before(cutoff)
+            dets = uow.detections.delete_before(cutoff)
             images = uow.frames.expired_images(now - timedelta(days=ing.image_retention_days))
             uow.frames.forget_images([pk for pk, _ in images])
         for _, rel in images:
             self.spool.delete(rel)
-        return {"robot_states": states, "detections": dets, "images": len(images)}
+        with self.db.read() as uow:
+            keep = uow.frames.newest_per_camera()
+        frames = 0
+        while True:
+            with self.db.write() as uow:
+                n = uow.frames.delete_finished_before(cutoff, limit=frame_batch, keep=keep)
+            frames += n
+            if n < frame_batch:
+                break
+        return {
+            "robot_states": states,
+            "detections": dets,
+            "images": len(images),
+            "frames": frames,
+        }
 
 
 def _jsonable(v: Any) -> Any:

@@ -188,6 +188,7 @@ class Frame(Base):
         Index("ix_frames_status", "status", "id"),
         Index("ix_frames_rig_camera_ts", "rig_id", "camera_id", "timestamp"),
         Index("ix_frames_episode", "episode_pk"),
+        Index("ix_frames_received", "received_at"),  # retention's DELETE
     )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)

@@ -1,4 +1,5 @@
-"""The spool index: one row per acknowledged frame, and the episode a frame belongs to."""
+"""The spool index: one row per acknowledged frame, and the episode a frame belongs to; the
+retention of finished rows."""
 
 from __future__ import annotations
 
@@ -6,10 +7,13 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime
 
-from sqlalchemy import Connection, Row, bindparam, func, insert, select, update
+from sqlalchemy import Connection, Row, bindparam, delete, exists, func, insert, select, update
 from sqlalchemy.orm import Session
 
-from service.storage.tables import Episode, Frame
+from service.storage.tables import Detection, Episode, Frame
+
+#: Episode states whose frames an analysis may still read (their rows are never deleted).
+_OPEN_EPISODES = ("recording", "analyzing")
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -171,6 +175,56 @@ class FrameRepository:
     def forget_images(self, pks: Sequence[int]) -> None:
         if pks:
             self.s.execute(update(Frame).where(Frame.id.in_(list(pks))).values(spool_path=None))
+
+    def newest_per_camera(self) -> list[int]:
+        """Per (rig, camera): the id of its newest frame row (the one retention keeps, so the
+        camera's last frame, its stale check and the sampler's state outlive the retention)."""
+        rows = self.s.scalars(select(func.max(Frame.id)).group_by(Frame.rig_id, Frame.camera_id))
+        return [int(pk) for pk in rows]
+
+    def delete_finished_before(
+        self, before: datetime, *, limit: int, keep: Sequence[int] = ()
+    ) -> int:
+        """Retention, one batch: delete at most ``limit`` frame rows received before ``before``
+        that are finished (``processed`` or ``failed``), whose image is gone (no
+        ``spool_path``), that no detection still names, whose episode (if any) is analysed,
+        and whose id is not in ``keep``; oldest first. Returns how many went (fewer than
+        ``limit``: no more to delete). Rows still ``queued``, or of an episode recording or
+        analysing, are never deleted."""
+        open_episode = exists().where(
+            Episode.pk == Frame.episode_pk, Episode.status.in_(_OPEN_EPISODES)
+        )
+        detected = exists().where(Detection.frame_id == Frame.id)
+        batch = (
+            select(Frame.id)
+            .where(
+                Frame.received_at < before,
+                Frame.status.in_(("processed", "failed")),
+                Frame.spool_path.is_(None),
+                ~open_episode,
+                ~detected,
+            )
+            .order_by(Frame.received_at)
+            .limit(limit)
+        )
+        if keep:
+            batch = batch.where(Frame.id.not_in(list(keep)))
+        pks = list(self.s.scalars(batch))
+        if not pks:
+            return 0
+        # the same conditions again in the DELETE: a row that changed since is left alone
+        gone = self.s.execute(
+            delete(Frame)
+            .where(
+                Frame.id.in_(pks),
+                Frame.status.in_(("processed", "failed")),
+                Frame.spool_path.is_(None),
+                ~open_episode,
+                ~detected,
+            )
+            .execution_options(synchronize_session=False)
+        )
+        return int(getattr(gone, "rowcount", 0) or 0)
 
     def spool_paths(self) -> list[str]:
         return [

@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests" / "calibration"))
 
 from stereo_real import SETS  # noqa: E402
-from stereo_sim import render_pairs  # noqa: E402
+from stereo_sim import MODEL_PAIRS, render_pairs  # noqa: E402
 
 from service.calibration.stereo import StereoResult, stereo_calibrate  # noqa: E402
 from service.calibration.stereo_solve import pose_delta  # noqa: E402
@@ -38,13 +38,6 @@ from service.vision.camera import CameraModel  # noqa: E402
 from service.vision.charuco import CharucoDetection  # noqa: E402
 from service.vision.targets import CharucoSpec  # noqa: E402
 
-MODEL_PAIRS = [
-    ("pinhole", "pinhole"),
-    ("rational", "rational"),
-    ("pinhole", "rational"),
-    ("fisheye", "fisheye"),
-    ("fisheye", "pinhole"),
-]
 N_PAIRS = 12
 SHARED = ROOT.parent / "shared" / "data" / "real"
 

@@ -26,6 +26,15 @@ Array = NDArray[np.float64]
 #: A 6 cm pair, slightly toed in and rolled (the issue's pair was 60.3 mm).
 T_LEFT_RIGHT = make_T(rvec_to_R([0.004, -0.03, 0.002]), [0.0603, 0.0008, -0.0005])
 
+#: The (left, right) lens-model pairs the stereo test and bench cover: same, mixed, fisheye.
+MODEL_PAIRS = [
+    ("pinhole", "pinhole"),
+    ("rational", "rational"),
+    ("pinhole", "rational"),
+    ("fisheye", "fisheye"),
+    ("fisheye", "pinhole"),
+]
+
 
 @dataclass(frozen=True, slots=True, kw_only=True, eq=False)
 class RenderedPairs:

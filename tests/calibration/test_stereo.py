@@ -16,21 +16,13 @@ import cv2
 import numpy as np
 import pytest
 from stereo_real import DATA, SETS, StereoSet
-from stereo_sim import RenderedPairs, render_pairs
+from stereo_sim import MODEL_PAIRS, RenderedPairs, render_pairs
 
 from service.calibration.stereo import stereo_calibrate
 from service.calibration.stereo_check import square_length_check
 from service.calibration.stereo_solve import pose_delta
 from service.errors import BadInput
 from service.geometry import invert, make_T, rotation_angle_rad
-
-MODEL_PAIRS = [
-    ("pinhole", "pinhole"),
-    ("rational", "rational"),
-    ("pinhole", "rational"),
-    ("fisheye", "fisheye"),
-    ("fisheye", "pinhole"),
-]
 
 
 @pytest.fixture(scope="module", params=MODEL_PAIRS, ids=lambda p: "+".join(p))

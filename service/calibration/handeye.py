@@ -40,8 +40,10 @@ from service.calibration.handeye_uncertainty import (
     LeaveKOut,
     PoseUncertainty,
     chain_linearisation,
+    combine_X_Z,
     default_k,
     jackknife,
+    pose_warnings,
 )
 from service.errors import BadInput
 from service.geometry import (
@@ -58,6 +60,14 @@ from service.vision.targets import CharucoSpec
 Array = NDArray[np.float64]
 Setup = Literal["eye-in-hand", "eye-to-hand", "robot-world"]
 SETUPS: tuple[Setup, ...] = ("eye-in-hand", "eye-to-hand", "robot-world")
+
+
+def unknown_names(setup: Setup) -> tuple[str, str]:
+    """The names of the two unknowns (X, Z) a ``setup`` solves for."""
+    if setup == "eye-to-hand":
+        return "T_base_camera", "T_ee_board"
+    return "T_ee_camera", "T_base_board"
+
 
 HAND_EYE_METHODS: dict[str, int] = {
     "tsai": cv2.CALIB_HAND_EYE_TSAI,
@@ -126,21 +136,17 @@ class HandEyeResult:
 
     @property
     def x_name(self) -> str:
-        return "T_base_camera" if self.setup == "eye-to-hand" else "T_ee_camera"
+        return unknown_names(self.setup)[0]
 
     @property
     def z_name(self) -> str:
-        return "T_ee_board" if self.setup == "eye-to-hand" else "T_base_board"
+        return unknown_names(self.setup)[1]
 
     @property
     def warnings(self) -> list[str]:
         """What the uncertainty components say a user should know (empty when nothing)."""
-        out = []
-        for name, u in ((self.x_name, self.uncertainty_X), (self.z_name, self.uncertainty_Z)):
-            w = None if u is None else u.warning(name, "poses")
-            if w is not None:
-                out.append(w)
-        return out
+        named = ((self.x_name, self.uncertainty_X), (self.z_name, self.uncertainty_Z))
+        return pose_warnings(named, "poses")
 
     @property
     def sigma_translation_mm(self) -> float:
@@ -440,13 +446,7 @@ def calibrate_handeye(
                 cov_lko = [c[:6, :6], c[6:, 6:]]
         except ValueError:
             cov_lko, lko = None, None
-    g = 0 if lko is None else lko.groups_solved
-    ux = PoseUncertainty.combine(
-        cov_px[:6, :6], cov_fk[:6, :6], None if cov_lko is None else cov_lko[0], g
-    )
-    uz = PoseUncertainty.combine(
-        cov_px[6:, 6:], cov_fk[6:, 6:], None if cov_lko is None else cov_lko[1], g
-    )
+    ux, uz = combine_X_Z(cov_px, cov_fk, cov_lko, lko)
     sxt, sxr = ux.total.translation_mm, ux.total.rotation_deg
     szt, szr = uz.total.translation_mm, uz.total.rotation_deg
     return HandEyeResult(

@@ -35,12 +35,15 @@ from service.calibration.handeye import (
     check_motion,
     closed_form,
     robot_motions,
+    unknown_names,
 )
 from service.calibration.handeye_uncertainty import (
     LeaveKOut,
     PoseUncertainty,
+    combine_X_Z,
     default_k,
     jackknife,
+    pose_warnings,
 )
 from service.errors import BadInput
 from service.geometry import GeometryError, validate_T
@@ -75,21 +78,17 @@ class PoseHandEyeResult:
 
     @property
     def x_name(self) -> str:
-        return "T_base_camera" if self.setup == "eye-to-hand" else "T_ee_camera"
+        return unknown_names(self.setup)[0]
 
     @property
     def z_name(self) -> str:
-        return "T_ee_board" if self.setup == "eye-to-hand" else "T_base_board"
+        return unknown_names(self.setup)[1]
 
     @property
     def warnings(self) -> list[str]:
         """What the uncertainty components say a user should know (empty when nothing)."""
-        out = []
-        for name, u in ((self.x_name, self.uncertainty_X), (self.z_name, self.uncertainty_Z)):
-            w = u.warning(name, "samples")
-            if w is not None:
-                out.append(w)
-        return out
+        named = ((self.x_name, self.uncertainty_X), (self.z_name, self.uncertainty_Z))
+        return pose_warnings(named, "samples")
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -345,13 +344,7 @@ def calibrate_handeye_poses(
             cov_lko, lko = jackknife(len(Ts), k, solve, [X, Z])
         except ValueError:
             cov_lko, lko = None, None
-    g = 0 if lko is None else lko.groups_solved
-    ux = PoseUncertainty.combine(
-        cov_s[:6, :6], cov_fk[:6, :6], None if cov_lko is None else cov_lko[0], g
-    )
-    uz = PoseUncertainty.combine(
-        cov_s[6:, 6:], cov_fk[6:, 6:], None if cov_lko is None else cov_lko[1], g
-    )
+    ux, uz = combine_X_Z(cov_s, cov_fk, cov_lko, lko)
     res = _residuals(X, fit.motions, Z, fit.C)
     return PoseHandEyeResult(
         setup=setup,

@@ -183,6 +183,28 @@ def default_k(n_views: int) -> int:
     return max(1, -(-n_views // MAX_GROUPS))
 
 
+def combine_X_Z(
+    cov_formal: Array, cov_fk: Array, cov_lko: Sequence[Array] | None, lko: LeaveKOut | None
+) -> tuple[PoseUncertainty, PoseUncertainty]:
+    """X's and Z's uncertainties from the joint (12, 12) formal and robot covariances (X's
+    (dt, dr) first) and the jackknife's (6, 6) covariances [X, Z] (None: it did not run)."""
+    g = 0 if lko is None else lko.groups_solved
+    lko_x, lko_z = (None, None) if cov_lko is None else (cov_lko[0], cov_lko[1])
+    ux = PoseUncertainty.combine(cov_formal[:6, :6], cov_fk[:6, :6], lko_x, g)
+    uz = PoseUncertainty.combine(cov_formal[6:, 6:], cov_fk[6:, 6:], lko_z, g)
+    return ux, uz
+
+
+def pose_warnings(named: Sequence[tuple[str, PoseUncertainty | None]], what: str) -> list[str]:
+    """The warnings of each named uncertainty (None: not computed), ``what`` naming its samples."""
+    out = []
+    for name, u in named:
+        w = None if u is None else u.warning(name, what)
+        if w is not None:
+            out.append(w)
+    return out
+
+
 def jackknife(
     n_views: int,
     k: int,

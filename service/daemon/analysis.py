@@ -213,7 +213,10 @@ class EpisodeAnalyzer:
             # the version's tag_references include those established for it since
             dets = uow.detections.of_episode(episode_pk)
             t, T = uow.robot_states.between(
-                ep.rig_id, ep.started_at - STATE_MARGIN_S, ep.ended_at + STATE_MARGIN_S
+                ep.rig_id,
+                ep.started_at - STATE_MARGIN_S,
+                ep.ended_at + STATE_MARGIN_S,
+                arrival_order=True,
             )
             history: dict[str, list[float | None]] = {}
             if version is not None and rig is not None:
@@ -239,7 +242,11 @@ class EpisodeAnalyzer:
                 )
                 for d in dets
             ]
-            robot = RobotTrajectory.from_states(t, T) if t.size >= 2 else None
+            # in arrival order: a step of the robot's clock is found, and the time it covered
+            # twice left out (RobotTrajectory.from_arrivals); the metrics say so
+            robot = RobotTrajectory.from_arrivals(t, T) if t.size >= 2 else None
+            if robot is not None and robot.times_s.size < 2:
+                robot = None
             ee_tag = (
                 EeTag(
                     tag_id=rig.ee_tag.id, size_m=rig.ee_tag.size, T_ee_tag=rig.ee_tag.T_ee_tag.T()

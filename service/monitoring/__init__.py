@@ -25,6 +25,7 @@ from service.monitoring.poses import average_pose, camera_pose_from_tags
 from service.monitoring.types import (
     UNITS,
     CameraCalibrationLike,
+    ClockStep,
     EstablishedReference,
     FrameTags,
     Metric,
@@ -45,6 +46,7 @@ from service.monitoring.wrist import (
 __all__ = [
     "UNITS",
     "CameraCalibrationLike",
+    "ClockStep",
     "EeTag",
     "EpisodeAnalysis",
     "EstablishedReference",

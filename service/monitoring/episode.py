@@ -85,6 +85,12 @@ def _mark(m: Metric, established: bool) -> Metric:
     return dataclasses.replace(m, detail={**m.detail, "reference_established": True})
 
 
+def _with_clock(m: Metric, robot: RobotTrajectory) -> Metric:
+    """A metric that used the robot states, saying where the robot's clock jumped."""
+    extra = robot.clock_detail()
+    return dataclasses.replace(m, detail={**m.detail, **extra}) if extra else m
+
+
 def analyze_episode(
     cals: Sequence[CameraCalibrationLike],
     frames: Sequence[FrameTags],
@@ -109,6 +115,9 @@ def analyze_episode(
     ``camera_rotation_deg`` and, with ``ee_tag`` and robot states, ``ee_projection_px`` and
     ``temporal_offset_ms`` (when they saw the ee tag); wrist cameras, with robot states,
     ``wrist_discrepancy_mm``, ``wrist_discrepancy_window_mm`` and ``temporal_offset_ms``.
+    The metrics that used the robot states carry ``detail.clock_steps`` and
+    ``detail.robot_state_gaps_s`` when ``robot`` records jumps of its clock
+    (:meth:`RobotTrajectory.from_arrivals`).
     """
     refs: list[TagReferenceLike] = list(references)
     established: list[EstablishedReference] = []
@@ -156,15 +165,18 @@ def analyze_episode(
                     threshold_px=thresholds.ee_projection_px,
                 )
                 if proj.value is not None:
-                    metrics.append(proj)
+                    metrics.append(_with_clock(proj, robot))
                     metrics.append(
-                        ee_tag_temporal_offset(
-                            cal,
-                            frames,
+                        _with_clock(
+                            ee_tag_temporal_offset(
+                                cal,
+                                frames,
+                                robot,
+                                ee_tag_id=ee_tag.tag_id,
+                                T_ee_tag=ee_tag.T_ee_tag,
+                                threshold_ms=thresholds.temporal_offset_ms,
+                            ),
                             robot,
-                            ee_tag_id=ee_tag.tag_id,
-                            T_ee_tag=ee_tag.T_ee_tag,
-                            threshold_ms=thresholds.temporal_offset_ms,
                         )
                     )
         elif cal.parent == PARENT_EE and robot is not None:
@@ -180,6 +192,7 @@ def analyze_episode(
             clock = temporal_offset(
                 cal, frames, robot, refs, threshold_ms=thresholds.temporal_offset_ms
             )
+            d, clock = _with_clock(d, robot), _with_clock(clock, robot)
             metrics += [_mark(m, rig_new) for m in (d, window, clock)]
     return EpisodeAnalysis(
         metrics=tuple(metrics),

@@ -258,4 +258,5 @@ def ee_tag_temporal_offset(
         search_s=search_s,
         min_speed_m_s=min_speed_m_s,
         min_frames=min_frames,
+        gaps_s=robot.gaps_s,
     )

@@ -195,6 +195,7 @@ def align_clock(
     grid_step_s: float = 0.002,
     min_speed_m_s: float = 0.03,
     min_frames: int = 8,
+    gaps_s: Sequence[tuple[float, float]] = (),
 ) -> Metric:
     """``temporal_offset_ms``: the shift ``dt`` (robot_time = frame_timestamp + dt) that best
     aligns positions seen at frame times ``times_s`` (M,) / ``p_seen`` (M, 3) with the same
@@ -206,6 +207,8 @@ def align_clock(
     1-D minimisation within one grid step around it refines it. Unobservable (None,
     ``detail.reason = "unobservable"``) when the track's median speed at the frames is under
     ``min_speed_m_s`` or fewer than ``min_frames`` frames stay inside the track for every shift.
+    ``gaps_s``: open intervals of robot time where the track is unknown (see
+    ``RobotTrajectory.gaps_s``); a frame whose shifts reach into one is not used.
     """
     ts = np.asarray(times_s, dtype=np.float64).reshape(-1)
     p = np.asarray(p_seen, dtype=np.float64).reshape(-1, 3)
@@ -214,6 +217,8 @@ def align_clock(
         why: dict[str, Any] = {"reason": "unobservable", "why": "fewer than two robot states"}
         return make_metric(kind, camera_id, None, threshold_ms, 0, why)
     inside = (ts - search_s >= track_t[0]) & (ts + search_s <= track_t[-1])
+    for a, b in gaps_s:
+        inside &= (ts + search_s <= a) | (ts - search_s >= b)
     ts, p = ts[inside], p[inside]
     if ts.size < min_frames:
         why = {"reason": "unobservable", "why": f"{ts.size} usable frames, need {min_frames}"}
@@ -280,4 +285,5 @@ def temporal_offset(
         grid_step_s=grid_step_s,
         min_speed_m_s=min_speed_m_s,
         min_frames=min_frames,
+        gaps_s=robot.gaps_s,
     )

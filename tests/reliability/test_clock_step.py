@@ -13,9 +13,15 @@ instants, so the frames and states agree with each other up to the clock. What t
   does not need the clock);
 - the wrist camera's metrics are measured (not null), from every frame.
 
-Not handled (the second test, a strict xfail, fails once it is): the 2 s the clock went back
-are covered twice by robot states, which sorted by time interleave two stretches of motion;
-the wrist's ``temporal_offset_ms`` then comes out flagged and no metric names the step.
+The second test: the 2 s the clock went back are covered twice by robot states (sorted by time
+they would interleave two stretches of motion; before this was handled ``temporal_offset_ms``
+came out -13.8 ms, flagged, and the wrist's p95 117 mm). The analysis reads the states in
+arrival order, finds both steps, leaves out the doubly covered time (its states, and the
+frames in it from the robot-dependent monitors) and does not interpolate across the 60 s;
+the wrist's metrics name both steps in ``detail.clock_steps``. What is left is the frames
+after the forward step (2 s, 10 frames a camera); one of them (tau 4.2 s) is 11 mm off in a
+run without any step as well, so with 10 frames the p95 is that frame's, and the median is
+what is checked.
 
 On SQLite and PostgreSQL.
 """
@@ -169,13 +175,6 @@ def test_a_robot_clock_step_loses_nothing_and_no_request_fails(daemon: Daemon, d
     assert wrist["n_samples"] > 0 and wrist["value"] is not None
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="not handled: the 2 s the clock went back are covered twice by robot states "
-    "(sorted by time they interleave two stretches of motion); temporal_offset_ms comes out "
-    "-13.8 ms, flagged, and wrist p95 117 mm (1.3 mm without the step), and no metric names "
-    "the step",
-)
 @pytest.mark.timeout(180)
 def test_a_robot_clock_step_does_not_flag_the_wrist_camera(daemon: Daemon, db_url: str) -> None:
     if db_url.startswith("postgresql"):
@@ -184,4 +183,12 @@ def test_a_robot_clock_step_does_not_flag_the_wrist_camera(daemon: Daemon, db_ur
     metrics = {(m["camera_id"], m["kind"]): m for m in ep["metrics"]}
     wrist = {k: m for (cam, k), m in metrics.items() if cam == "wrist"}
     assert not any(m["flagged"] for m in wrist.values()), wrist
-    assert wrist["wrist_discrepancy_mm"]["detail"]["p95_mm"] < 5.0, wrist
+    after = sum(1 for k in range(int(DURATION_S * FRAME_HZ)) if k / FRAME_HZ >= STEP_FORWARD_AT_S)
+    d = wrist["wrist_discrepancy_mm"]
+    assert d["n_samples"] == after and d["value"] < 2.0, d
+    clock = wrist["temporal_offset_ms"]
+    assert clock["value"] is not None and abs(clock["value"]) < 1.0, clock
+    for m in (d, clock):
+        steps = m["detail"]["clock_steps"]
+        assert [round(s["step_s"]) for s in steps] == [-2, 60], steps
+        assert [s["at"] for s in steps] == pytest.approx([robot_clock(STEP_BACK_AT_S - 0.01)] * 2)

@@ -33,8 +33,13 @@ class RobotStateRepository:
         )
         return len(rows)
 
-    def between(self, rig_id: str, t0_s: float, t1_s: float) -> tuple[Array, Array]:
-        """``(times_s (N,), T_base_ee (N, 4, 4))`` of the rig within ``[t0_s, t1_s]``, by time."""
+    def between(
+        self, rig_id: str, t0_s: float, t1_s: float, *, arrival_order: bool = False
+    ) -> tuple[Array, Array]:
+        """``(times_s (N,), T_base_ee (N, 4, 4))`` of the rig within ``[t0_s, t1_s]``, by time,
+        or with ``arrival_order`` in the order they were received (their autoincrement id:
+        where the robot's clock went back, the timestamps then go back too)."""
+        order = (RobotState.id,) if arrival_order else (RobotState.timestamp, RobotState.id)
         # the poses come back as JSON text and are parsed in one call (one per row costs ~10x)
         rows = self.s.execute(
             select(RobotState.timestamp, cast(RobotState.T_base_ee, Text))
@@ -43,7 +48,7 @@ class RobotStateRepository:
                 RobotState.timestamp >= t0_s,
                 RobotState.timestamp <= t1_s,
             )
-            .order_by(RobotState.timestamp, RobotState.id)
+            .order_by(*order)
         ).all()
         if not rows:
             return np.zeros(0), np.zeros((0, 4, 4))

@@ -4,17 +4,15 @@ not wait. On SQLite and PostgreSQL (the arm and the waiting state are stored).""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
-from recal_helpers import EXAMPLE, example_rig, seed
+from recal_helpers import EXAMPLE, Deferred, example_rig, fire, manager, seed
 
-from service.alerts.rules import Alert, AlertKind, Severity
 from service.api import create_app
-from service.config import RobotConfig, Settings, load_settings, nominal_cameras
+from service.config import RobotConfig, load_settings, nominal_cameras
 from service.config.models import RecalibrationConfig, requires_arm
 from service.recalibration.collector import FrameCollectors
 from service.recalibration.manager import Recalibrations
@@ -25,41 +23,10 @@ ADMIN = {"Authorization": "Bearer dev-admin-token"}
 READ = {"Authorization": "Bearer dev-read-token"}
 
 
-class Deferred:
-    """A spawn that keeps the work (a started run stays queued; the list counts starts)."""
-
-    def __init__(self) -> None:
-        self.jobs: list[Callable[[], None]] = []
-
-    def __call__(self, work: Callable[[], None]) -> None:
-        self.jobs.append(work)
-
-
 def _manager(db: Database, spawn: Deferred, **recal: object) -> Recalibrations:
     recal.setdefault("auto_on_drift", True)
-    rig = example_rig()
-    assert rig.recalibration.require_armed is True  # the example's default
-    rig = rig.model_copy(update={"recalibration": rig.recalibration.model_copy(update=recal)})
-    seed(db, rig)
-    return Recalibrations(
-        db=db,
-        settings=Settings(rigs=[rig]),
-        collectors=FrameCollectors(),
-        robots={rig.id: SimRobot(clock=SimClock())},
-        clock=SimClock(),
-        spawn=spawn,
-    )
-
-
-def _fire(db: Database) -> str:
-    with db.write() as uow:
-        a = uow.alerts.add(
-            Alert(
-                id="new", rig_id="arm-1", camera_id="overhead", kind=AlertKind.FIXED_TAG_DRIFT,
-                severity=Severity.WARNING, summary="overhead drifted", started_at=db.clock(),
-            )
-        )  # fmt: skip
-    return a.id
+    assert example_rig().recalibration.require_armed is True  # the example's default
+    return manager(db, spawn, **recal)
 
 
 def _state(db: Database, run_id: int) -> str:
@@ -71,7 +38,7 @@ def test_a_drift_run_waits_unarmed_and_while_an_episode_records(migrated_db: Any
     db: Database = migrated_db
     spawn = Deferred()
     mgr = _manager(db, spawn)
-    alert = _fire(db)
+    alert = fire(db)
     [run] = mgr.check_drift()
     assert run.state == "waiting_for_arm" and run.alert_id == alert and run.trigger == "drift"
     assert spawn.jobs == []  # the robot is not touched
@@ -118,7 +85,7 @@ def test_an_arm_expires_and_zero_disarms(migrated_db: Any) -> None:
     assert mgr.arm_status("arm-1")["armed"] is True
     clock.advance(60.5)  # type: ignore[attr-defined]
     assert mgr.arm_status("arm-1")["armed"] is False
-    _fire(db)
+    fire(db)
     [run] = mgr.check_drift()  # the alert fires after the arm ran out: the run waits
     assert run.state == "waiting_for_arm" and mgr.poll() == [] and spawn.jobs == []
     mgr.arm("arm-1", 600.0)
@@ -134,7 +101,7 @@ def test_a_manual_run_is_unchanged_and_replaces_a_waiting_one(migrated_db: Any) 
     db: Database = migrated_db
     spawn = Deferred()
     mgr = _manager(db, spawn)
-    _fire(db)
+    fire(db)
     [waiting] = mgr.check_drift()
     assert waiting.state == "waiting_for_arm"
     manual = mgr.start("arm-1", reason="operator", trigger="manual")  # unarmed
@@ -149,7 +116,7 @@ def test_a_manual_run_is_unchanged_and_replaces_a_waiting_one(migrated_db: Any) 
 def test_a_restart_keeps_a_waiting_run_waiting(migrated_db: Any) -> None:
     db: Database = migrated_db
     mgr = _manager(db, Deferred())
-    _fire(db)
+    fire(db)
     [run] = mgr.check_drift()
     again = _manager(db, Deferred())
     assert again.recover() == []

@@ -2,55 +2,20 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from datetime import UTC, datetime
 
-from recal_helpers import example_rig, seed
+from recal_helpers import Deferred, fire, manager
 
-from service.alerts.rules import Alert, AlertKind, Severity
-from service.config import Settings
+from service.alerts.rules import AlertKind
 from service.daemon.scheduler import ManualScheduler
-from service.recalibration.collector import FrameCollectors
 from service.recalibration.manager import Recalibrations
-from service.robots import SimClock, SimRobot
 from service.storage import Database
-
-
-class Deferred:
-    """A spawn that keeps the work instead of running it (the run stays queued)."""
-
-    def __init__(self) -> None:
-        self.jobs: list[Callable[[], None]] = []
-
-    def __call__(self, work: Callable[[], None]) -> None:
-        self.jobs.append(work)
 
 
 def _manager(db: Database, spawn: Deferred, **recal: object) -> Recalibrations:
     """The example rig's manager; unarmed-safe runs are tested in test_arming (so off here)."""
     recal.setdefault("require_armed", False)
-    rig = example_rig()
-    rig = rig.model_copy(update={"recalibration": rig.recalibration.model_copy(update=recal)})
-    seed(db, rig)
-    return Recalibrations(
-        db=db,
-        settings=Settings(rigs=[rig]),
-        collectors=FrameCollectors(),
-        robots={rig.id: SimRobot(clock=SimClock())},
-        clock=SimClock(),
-        spawn=spawn,
-    )
-
-
-def _fire(db: Database, camera_id: str, kind: AlertKind) -> str:
-    with db.write() as uow:
-        a = uow.alerts.add(
-            Alert(
-                id="new", rig_id="arm-1", camera_id=camera_id, kind=kind,
-                severity=Severity.WARNING, summary=f"{camera_id} drifted", started_at=db.clock(),
-            )
-        )  # fmt: skip
-    return a.id
+    return manager(db, spawn, **recal)
 
 
 def _end(db: Database, run_id: int) -> None:
@@ -62,13 +27,13 @@ def test_drift_starts_exactly_one_run_per_firing_alert(sqlite_db: Database) -> N
     spawn = Deferred()
     mgr = _manager(sqlite_db, spawn, auto_on_drift=True)
     assert mgr.check_drift() == []
-    a1 = _fire(sqlite_db, "overhead", AlertKind.FIXED_TAG_DRIFT)
+    a1 = fire(sqlite_db, "overhead", AlertKind.FIXED_TAG_DRIFT)
     first = mgr.check_drift()
     assert [r.alert_id for r in first] == [a1] and first[0].trigger == "drift"
     assert mgr.check_drift() == []  # the run is still going
     _end(sqlite_db, first[0].id)
     assert mgr.check_drift() == []  # the alert still fires, but it has had its run
-    a2 = _fire(sqlite_db, "wrist", AlertKind.WRIST_KINEMATIC_DRIFT)
+    a2 = fire(sqlite_db, "wrist", AlertKind.WRIST_KINEMATIC_DRIFT)
     second = mgr.check_drift()
     assert [r.alert_id for r in second] == [a2]
     _end(sqlite_db, second[0].id)
@@ -80,7 +45,7 @@ def test_drift_starts_exactly_one_run_per_firing_alert(sqlite_db: Database) -> N
 
 def test_no_drift_runs_without_auto_on_drift(sqlite_db: Database) -> None:
     mgr = _manager(sqlite_db, Deferred(), auto_on_drift=False)
-    _fire(sqlite_db, "overhead", AlertKind.FIXED_TAG_DRIFT)
+    fire(sqlite_db, "overhead", AlertKind.FIXED_TAG_DRIFT)
     assert mgr.check_drift() == []
 
 

@@ -199,7 +199,10 @@ class FrameRepository:
             select(Frame.id)
             .where(
                 Frame.received_at < before,
-                Frame.status.in_(("processed", "failed")),
+                # processed or failed, written as NOT IN so that SQLite's planner, which has
+                # no statistics, walks ix_frames_received (oldest first, as ordered) and not
+                # ix_frames_status, which would read every processed row for each batch
+                Frame.status.not_in(("queued", "sampled_out")),
                 Frame.spool_path.is_(None),
                 ~open_episode,
                 ~detected,

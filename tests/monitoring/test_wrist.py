@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from monitoring_rig import TAG_IDS, calibration, fixed_episode, scene, wrist_episode
+from numpy.typing import ArrayLike
 
 from service.calibration.model import TagReference
 from service.monitoring import (
+    RobotTrajectory,
     establish_rig_references,
     temporal_offset,
     wrist_discrepancy,
@@ -97,3 +101,49 @@ def test_wrist_monitors_refuse_a_fixed_camera(rig_references: list[TagReference]
     frames, robot = wrist_episode(scene(), FRAME_TIMES, seed=8, speed_m_s=0.3)
     with pytest.raises(ValueError, match="parent 'ee'"):
         wrist_discrepancy(calibration("fixed"), frames, robot, rig_references, threshold_mm=3.0)
+
+
+def test_a_clock_step_forward_is_missing_data_not_motion(
+    rig_references: list[TagReference],
+) -> None:
+    """The robot's clock (frames and states alike) jumps 60 s forward at 0.8 s: read in arrival
+    order, the trajectory has a gap there; the clock offset uses only frames whose +-100 ms
+    search stays on one side of it, and comes out as without the step."""
+    times = np.arange(0.0, 1.6, 1 / 15)  # 24 frames
+    frames, robot = wrist_episode(scene(), times, seed=41, speed_m_s=0.3)
+
+    def jump(t: ArrayLike) -> np.ndarray:
+        a = np.asarray(t, dtype=np.float64)
+        return np.where(a >= 0.8, a + 60.0, a)
+
+    stepped = [dataclasses.replace(f, timestamp_s=float(jump(f.timestamp_s))) for f in frames]
+    arrived = RobotTrajectory.from_arrivals(jump(robot.times_s), robot.T_base_ee)
+    assert [round(c.step_s) for c in arrived.clock_steps] == [60] and len(arrived.gaps_s) == 1
+    m = temporal_offset(calibration("wrist"), stepped, arrived, rig_references, threshold_ms=5.0)
+    far = np.abs(times - 0.8) > 0.1 + 1e-9  # the shifted frame time stays off the gap
+    assert m.n_samples == int(np.sum(far)) and m.value is not None
+    assert abs(m.value) < 1.0 and not m.flagged, m
+    d = wrist_discrepancy(calibration("wrist"), stepped, arrived, rig_references, threshold_mm=3.0)
+    # every frame but one that may fall between the step and the first state after it
+    assert d.n_samples >= len(times) - 1 and d.value is not None and d.value < 1.0
+
+
+def test_missing_robot_states_are_not_interpolated_across(
+    rig_references: list[TagReference],
+) -> None:
+    """States missing for 0.4 s (the ee turns 2 rad of its circle meanwhile): the frames in the
+    gap are left out of the discrepancy; interpolated across, they would be far off."""
+    times = np.arange(0.0, 1.6, 1 / 15)
+    frames, robot = wrist_episode(scene(), times, seed=43, speed_m_s=0.3)
+    lost = (robot.times_s > 0.6) & (robot.times_s < 1.0)
+    t, T = robot.times_s[~lost], robot.T_base_ee[~lost]
+    arrived = RobotTrajectory.from_arrivals(t, T, max_gap_s=0.2)
+    assert len(arrived.gaps_s) == 1 and [round(c.step_s, 1) for c in arrived.clock_steps] == [0.4]
+    d = wrist_discrepancy(calibration("wrist"), frames, arrived, rig_references, threshold_mm=3.0)
+    lo, hi = arrived.gaps_s[0]
+    assert 0.59 < lo <= 0.6 and 1.0 <= hi < 1.01
+    in_gap = int(np.sum((times > lo) & (times < hi)))
+    assert d.n_samples == len(times) - in_gap and d.detail["p95_mm"] < 1.0, d
+    gapless = RobotTrajectory.from_states(t, T)
+    bad = wrist_discrepancy(calibration("wrist"), frames, gapless, rig_references, threshold_mm=3.0)
+    assert bad.n_samples == len(times) and bad.detail["p95_mm"] > 10.0, bad

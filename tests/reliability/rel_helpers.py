@@ -25,6 +25,7 @@ import cv2
 import httpx
 import numpy as np
 import yaml
+from sqlalchemy import create_engine, text
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests" / "daemon"))
@@ -218,6 +219,36 @@ def with_retry(
             return r, retries
         retries += 1
         threading.Event().wait(min(float(r.headers.get("retry-after", "1")), 2.0))
+
+
+def activate_calibration(server: Server) -> None:
+    """Store ``calibration_body()`` on rig-01 and make it the active calibration."""
+    r = server.request(
+        "POST", "/v1/rigs/rig-01/calibrations?activate=true", "admin", json=calibration_body()
+    )
+    assert r.status_code == 201, r.text
+
+
+def start_episode(server: Server, episode_id: str, started_at: float = T0) -> None:
+    """Activate ``calibration_body()`` on rig-01 and open episode ``episode_id`` there."""
+    activate_calibration(server)
+    r = server.request(
+        "POST",
+        "/v1/rigs/rig-01/episodes",
+        "ingest",
+        json={"episode_id": episode_id, "started_at": started_at},
+    )
+    assert r.status_code == 201, r.text
+
+
+def rows(db_url: str, sql: str) -> list[tuple[Any, ...]]:
+    """The rows ``sql`` selects from the database at ``db_url``, as tuples."""
+    eng = create_engine(db_url)
+    try:
+        with eng.connect() as c:
+            return [tuple(r) for r in c.execute(text(sql)).all()]
+    finally:
+        eng.dispose()
 
 
 def pg_available() -> bool:

@@ -182,20 +182,7 @@ def test_a_full_database_disk_answers_507_loses_nothing_and_recovers(
         return r
 
     try:
-        r = server.request(
-            "POST",
-            "/v1/rigs/rig-01/calibrations?activate=true",
-            "admin",
-            json=rh.calibration_body(),
-        )
-        assert r.status_code == 201, r.text
-        r = server.request(
-            "POST",
-            "/v1/rigs/rig-01/episodes",
-            "ingest",
-            json={"episode_id": "long", "started_at": rh.T0},
-        )
-        assert r.status_code == 201, r.text
+        rh.start_episode(server, "long")
         ballast = _fill(mnt, 1 << 20)
         refused = 0
         while refused < 3 and k < 400:

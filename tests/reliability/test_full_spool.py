@@ -84,20 +84,7 @@ def test_a_full_spool_disk_answers_507_loses_nothing_and_recovers(
         return r.status_code
 
     try:
-        r = server.request(
-            "POST",
-            "/v1/rigs/rig-01/calibrations?activate=true",
-            "admin",
-            json=rh.calibration_body(),
-        )
-        assert r.status_code == 201, r.text
-        r = server.request(
-            "POST",
-            "/v1/rigs/rig-01/episodes",
-            "ingest",
-            json={"episode_id": "long", "started_at": rh.T0},
-        )
-        assert r.status_code == 201, r.text
+        rh.start_episode(server, "long")
         codes = []
         i = 0
         while 507 not in codes[-1:] and i < 200:

@@ -25,20 +25,10 @@ from pathlib import Path
 import httpx
 import pytest
 import rel_helpers as rh
-from sqlalchemy import create_engine, text
 
 FRAMES_PER_EPISODE = 6  # 3 per camera: fewer is insufficient_data
 N_CLIENTS = 3
 ANALYSED = ("ok", "flagged", "insufficient_data")
-
-
-def _q(db_url: str, sql: str) -> list[tuple]:
-    eng = create_engine(db_url)
-    try:
-        with eng.connect() as c:
-            return [tuple(r) for r in c.execute(text(sql)).all()]
-    finally:
-        eng.dispose()
 
 
 @pytest.mark.timeout(150)
@@ -115,9 +105,9 @@ def test_kill_9_mid_ingest_and_analysis_loses_nothing_acknowledged(
         t.start()
 
     def mid_analysis() -> bool:
-        st = dict(_q(db_url, "SELECT status, count(*) FROM episodes GROUP BY status"))
+        st = dict(rh.rows(db_url, "SELECT status, count(*) FROM episodes GROUP BY status"))
         done = sum(int(st.get(s, 0)) for s in ANALYSED)
-        waiting = _q(db_url, "SELECT count(*) FROM frames WHERE status = 'queued'")[0][0]
+        waiting = rh.rows(db_url, "SELECT count(*) FROM frames WHERE status = 'queued'")[0][0]
         return done >= 1 and (int(st.get("analyzing", 0)) >= 1 or waiting > 0)
 
     try:
@@ -130,16 +120,17 @@ def test_kill_9_mid_ingest_and_analysis_loses_nothing_acknowledged(
     for t in threads:
         t.join(30)
     assert bad == [], bad
-    left_queued = _q(db_url, "SELECT count(*) FROM frames WHERE status = 'queued'")[0][0]
-    left_analyzing = _q(db_url, "SELECT count(*) FROM episodes WHERE status = 'analyzing'")[0][0]
+    left_queued = rh.rows(db_url, "SELECT count(*) FROM frames WHERE status = 'queued'")[0][0]
+    analyzing = "SELECT count(*) FROM episodes WHERE status = 'analyzing'"
+    left_analyzing = rh.rows(db_url, analyzing)[0][0]
     assert left_queued + left_analyzing > 0  # the kill did land with work pending
 
     server = rh.Server(cfg, tmp_path / "serve.log")
     try:
 
         def settled() -> bool:
-            q = _q(db_url, "SELECT count(*) FROM frames WHERE status = 'queued'")[0][0]
-            rows = _q(db_url, "SELECT episode_id, status FROM episodes")
+            q = rh.rows(db_url, "SELECT count(*) FROM frames WHERE status = 'queued'")[0][0]
+            rows = rh.rows(db_url, "SELECT episode_id, status FROM episodes")
             a = {e for e, s in rows if s == "analyzing"}
             return q == 0 and not (a & ended)
 
@@ -147,14 +138,14 @@ def test_kill_9_mid_ingest_and_analysis_loses_nothing_acknowledged(
     finally:
         server.stop()
 
-    frames = dict(_q(db_url, "SELECT frame_uid, status FROM frames"))
+    frames = dict(rh.rows(db_url, "SELECT frame_uid, status FROM frames"))
     missing = sorted(acked_frames - set(frames))
     assert missing == [], missing
     assert {fid: frames[fid] for fid in acked_frames if frames[fid] != "processed"} == {}
-    status = dict(_q(db_url, "SELECT episode_id, status FROM episodes"))
+    status = dict(rh.rows(db_url, "SELECT episode_id, status FROM episodes"))
     assert {e: status[e] for e in ended if status[e] not in ANALYSED} == {}
     assert {status[e] for e in ended} <= {"ok"}, {e: status[e] for e in ended}
-    dup = _q(
+    dup = rh.rows(
         db_url,
         "SELECT e.episode_id, m.camera_id, m.kind, count(*) FROM metrics m "
         "JOIN episodes e ON e.pk = m.episode_pk GROUP BY e.episode_id, m.camera_id, m.kind "
@@ -162,13 +153,13 @@ def test_kill_9_mid_ingest_and_analysis_loses_nothing_acknowledged(
     )
     assert dup == []
     n_frames = dict(
-        _q(
+        rh.rows(
             db_url,
             "SELECT e.episode_id || '/' || f.camera_id, count(*) FROM frames f "
             "JOIN episodes e ON e.pk = f.episode_pk GROUP BY e.episode_id, f.camera_id",
         )
     )
-    drift = _q(
+    drift = rh.rows(
         db_url,
         "SELECT e.episode_id || '/' || m.camera_id, m.n_samples FROM metrics m "
         "JOIN episodes e ON e.pk = m.episode_pk WHERE m.kind = 'fixed_tag_drift_mm'",
@@ -177,7 +168,7 @@ def test_kill_9_mid_ingest_and_analysis_loses_nothing_acknowledged(
     assert {k: n for k, n in drift if n != n_frames.get(k)} == {}
     referenced = {
         str((tmp_path / "spool" / p).resolve())
-        for (p,) in _q(db_url, "SELECT spool_path FROM frames WHERE spool_path IS NOT NULL")
+        for (p,) in rh.rows(db_url, "SELECT spool_path FROM frames WHERE spool_path IS NOT NULL")
     }
     files = {str(p.resolve()) for p in (tmp_path / "spool").rglob("*") if p.is_file()}
     assert files <= referenced, sorted(files - referenced)[:5]

@@ -21,19 +21,9 @@ from pathlib import Path
 
 import pytest
 import rel_helpers as rh
-from sqlalchemy import create_engine, text
 
 PER_CAMERA = 8
 CUT = 2
-
-
-def _rows(db_url: str, sql: str) -> list[tuple]:
-    eng = create_engine(db_url)
-    try:
-        with eng.connect() as c:
-            return [tuple(r) for r in c.execute(text(sql)).all()]
-    finally:
-        eng.dispose()
 
 
 @pytest.mark.timeout(150)
@@ -48,20 +38,7 @@ def test_a_truncated_spool_file_fails_its_frame_and_the_rest_is_analysed(
     )
     server = rh.Server(cfg, tmp_path / "serve.log")
     try:
-        r = server.request(
-            "POST",
-            "/v1/rigs/rig-01/calibrations?activate=true",
-            "admin",
-            json=rh.calibration_body(),
-        )
-        assert r.status_code == 201, r.text
-        r = server.request(
-            "POST",
-            "/v1/rigs/rig-01/episodes",
-            "ingest",
-            json={"episode_id": "ep", "started_at": rh.T0},
-        )
-        assert r.status_code == 201, r.text
+        rh.start_episode(server, "ep")
 
         def send(k: int) -> str:
             cam = ("fixed-a", "fixed-b")[k % 2]
@@ -95,7 +72,7 @@ def test_a_truncated_spool_file_fails_its_frame_and_the_rest_is_analysed(
     finally:
         server.stop()
 
-    waiting = _rows(
+    waiting = rh.rows(
         db_url,
         "SELECT frame_uid, spool_path FROM frames WHERE status = 'queued' "
         "AND camera_id = 'fixed-a' ORDER BY id DESC",
@@ -120,7 +97,9 @@ def test_a_truncated_spool_file_fails_its_frame_and_the_rest_is_analysed(
     finally:
         server.stop()
 
-    frames = {u: (s, e) for u, s, e in _rows(db_url, "SELECT frame_uid, status, error FROM frames")}
+    frames = {
+        u: (s, e) for u, s, e in rh.rows(db_url, "SELECT frame_uid, status, error FROM frames")
+    }
     assert set(frames) == acked  # every acknowledged frame still has its row
     assert {u for u, (s, _) in frames.items() if s == "failed"} == cut
     assert all(frames[u][1] for u in cut), {u: frames[u] for u in cut}  # a reason is kept

@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 import yaml
 from calib_sim import SPEC, render_setup
+from cli_files import write_board, write_camera
 from typer.testing import CliRunner
 
-from service.calibration.formats import from_ros_yaml, load_camera_file, to_calwatch_yaml
-from service.calibration.model import CameraCalibration
+from service.calibration.formats import from_ros_yaml, load_camera_file
 from service.cli import _register, app
+from service.vision.targets import CharucoSpec
 
 REAL = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "real"
 TUTORIAL = REAL / "opencv_charuco_tutorial"
@@ -120,29 +121,9 @@ def _handeye_files(tmp: Path, seed: int, n: int, **kw: object) -> tuple[Path, Pa
     poses = tmp / "poses.yaml"
     poses.write_text(yaml.safe_dump(entries))
     cam = tmp / "cam.yaml"
-    cam.write_text(
-        to_calwatch_yaml(
-            CameraCalibration(
-                camera_id="wrist",
-                serial="",
-                intrinsics=v.camera,
-                parent="ee",
-                T_parent_camera=np.eye(4),
-            )
-        )
-    )
+    write_camera(cam, "wrist", v.camera, "ee")
     board = tmp / "board.yaml"
-    board.write_text(
-        yaml.safe_dump(
-            {
-                "squares_x": SPEC.squares_x,
-                "squares_y": SPEC.squares_y,
-                "square_length": SPEC.square_length_m,
-                "marker_length": SPEC.marker_length_m,
-                "dictionary": SPEC.dictionary,
-            }
-        )
-    )
+    write_board(board, SPEC)
     return board, cam, poses, v
 
 
@@ -243,27 +224,16 @@ def test_stereo_cli(tmp_path: Path, square: float) -> None:
         rows.append({"left": f"l{i}.png", "right": f"r{i}.png"})
     (tmp_path / "pairs.yaml").write_text(yaml.safe_dump(rows))
     for name in ("left", "right"):
-        (tmp_path / f"{name}.yaml").write_text(
-            to_calwatch_yaml(
-                CameraCalibration(
-                    camera_id=name,
-                    serial="",
-                    intrinsics=v.camera,
-                    parent="base",
-                    T_parent_camera=np.eye(4),
-                )
-            )
-        )
-    (tmp_path / "board.yaml").write_text(
-        yaml.safe_dump(
-            {
-                "squares_x": 8,
-                "squares_y": 6,
-                "square_length": square,
-                "marker_length": 0.026,
-                "dictionary": "DICT_6X6_250",
-            }
-        )
+        write_camera(tmp_path / f"{name}.yaml", name, v.camera, "base")
+    write_board(
+        tmp_path / "board.yaml",
+        CharucoSpec(
+            squares_x=8,
+            squares_y=6,
+            square_length_m=square,
+            marker_length_m=0.026,
+            dictionary="DICT_6X6_250",
+        ),
     )
     out = tmp_path / "stereo.yaml"
     res = runner.invoke(

@@ -15,15 +15,16 @@ import numpy as np
 import pytest
 import yaml
 from calib_sim import SPEC, Views, render_setup
+from cli_files import write_board, write_camera
 from typer.testing import CliRunner
 
-from service.calibration.formats import load_camera_file, to_calwatch_yaml
-from service.calibration.model import CameraCalibration
+from service.calibration.formats import load_camera_file
 from service.cli import _register, app
 from service.cli.calibrate import collect_warnings
 from service.geometry import make_T, quat_xyzw_from_T, rvec_to_R
 from service.sim import Scene, SimCamera, render_frame
 from service.vision.charuco import detect_charuco
+from service.vision.targets import CharucoSpec
 
 rosbags = pytest.importorskip("rosbags", reason="rosbags (a dependency) is not installed")
 from rosbags.rosbag1 import Writer as Writer1  # noqa: E402
@@ -45,29 +46,9 @@ def views() -> Views:
 def files(views: Views, tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("inputs")
     board = d / "board.yaml"
-    board.write_text(
-        yaml.safe_dump(
-            {
-                "squares_x": SPEC.squares_x,
-                "squares_y": SPEC.squares_y,
-                "square_length": SPEC.square_length_m,
-                "marker_length": SPEC.marker_length_m,
-                "dictionary": SPEC.dictionary,
-            }
-        )
-    )
+    write_board(board, SPEC)
     cam = d / "cam.yaml"
-    cam.write_text(
-        to_calwatch_yaml(
-            CameraCalibration(
-                camera_id="wrist",
-                serial="",
-                intrinsics=views.camera,
-                parent="ee",
-                T_parent_camera=np.eye(4),
-            )
-        )
-    )
+    write_camera(cam, "wrist", views.camera, "ee")
     imgs = d / "imgs"
     imgs.mkdir()
     for i, im in enumerate(views.images):
@@ -438,27 +419,16 @@ def stereo_rig(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
         for i, T in enumerate(v.T_base_ee)
     ]
     for name in ("left", "right"):
-        (d / f"{name}.yaml").write_text(
-            to_calwatch_yaml(
-                CameraCalibration(
-                    camera_id=name,
-                    serial="",
-                    intrinsics=v.camera,
-                    parent="base",
-                    T_parent_camera=np.eye(4),
-                )
-            )
-        )
-    (d / "board.yaml").write_text(
-        yaml.safe_dump(
-            {
-                "squares_x": 8,
-                "squares_y": 6,
-                "square_length": 0.0345,
-                "marker_length": 0.026,
-                "dictionary": "DICT_6X6_250",
-            }
-        )
+        write_camera(d / f"{name}.yaml", name, v.camera, "base")
+    write_board(
+        d / "board.yaml",
+        CharucoSpec(
+            squares_x=8,
+            squares_y=6,
+            square_length_m=0.0345,
+            marker_length_m=0.026,
+            dictionary="DICT_6X6_250",
+        ),
     )
     return {"dir": d, "views": v, "rights": rights, "T_lr": T_lr}
 
@@ -599,16 +569,15 @@ def test_real_eye_to_hand_from_a_quaternion_csv(tmp_path: Path) -> None:
             w.writerow(
                 [str(d / e["image"]), *(p[k] for k in ("x", "y", "z", "qx", "qy", "qz", "qw"))]
             )
-    (tmp_path / "board.yaml").write_text(
-        yaml.safe_dump(
-            {
-                "squares_x": 5,
-                "squares_y": 7,
-                "square_length": 0.036195,
-                "marker_length": 0.018256,
-                "dictionary": "DICT_6X6_250",
-            }
-        )
+    write_board(
+        tmp_path / "board.yaml",
+        CharucoSpec(
+            squares_x=5,
+            squares_y=7,
+            square_length_m=0.036195,
+            marker_length_m=0.018256,
+            dictionary="DICT_6X6_250",
+        ),
     )
     cam = CameraModel(
         model="pinhole",
@@ -617,17 +586,7 @@ def test_real_eye_to_hand_from_a_quaternion_csv(tmp_path: Path) -> None:
         K=np.array([[1352.02747, 0, 789.67065], [0, 1356.14287, 627.2995], [0, 0, 1]]),
         dist=np.zeros(5),
     )
-    (tmp_path / "cam.yaml").write_text(
-        to_calwatch_yaml(
-            CameraCalibration(
-                camera_id="mako",
-                serial="",
-                intrinsics=cam,
-                parent="base",
-                T_parent_camera=np.eye(4),
-            )
-        )
-    )
+    write_camera(tmp_path / "cam.yaml", "mako", cam, "base")
     out = tmp_path / "he.yaml"
     res = runner.invoke(
         app,

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import yaml
 from calib_sim import SPEC, render_setup
+from cli_files import write_board
 from typer.testing import CliRunner
 
 from service.calibration.formats import dump_camera, load_camera_file
@@ -23,17 +24,7 @@ runner = CliRunner()
 
 def _board(tmp: Path) -> Path:
     p = tmp / "board.yaml"
-    p.write_text(
-        yaml.safe_dump(
-            {
-                "squares_x": SPEC.squares_x,
-                "squares_y": SPEC.squares_y,
-                "square_length": SPEC.square_length_m,
-                "marker_length": SPEC.marker_length_m,
-                "dictionary": SPEC.dictionary,
-            }
-        )
-    )
+    write_board(p, SPEC)
     return p
 
 

@@ -10,14 +10,13 @@ everything acknowledged before, during and after is in the database.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import httpx
 import pytest
 import rel_helpers as rh
-from private_pg import PrivatePostgres, unavailable_reason
+from private_pg import PrivatePostgres
 from sqlalchemy import create_engine, text
 
 BURST = 16
@@ -32,23 +31,6 @@ def _queued(url: str) -> int:
             )
     finally:
         eng.dispose()
-
-
-@pytest.fixture
-def private_pg() -> Iterator[PrivatePostgres]:
-    why = unavailable_reason()
-    if why:
-        pytest.skip(f"no private PostgreSQL server: {why}")
-    try:
-        pg = PrivatePostgres()
-        pg.start()
-        pg.create_database()
-    except (RuntimeError, OSError) as e:
-        pytest.skip(f"could not start a private PostgreSQL server: {e}")
-    try:
-        yield pg
-    finally:
-        pg.destroy()
 
 
 def _episode(server: rh.Server, eid: str, t: float) -> httpx.Response:
@@ -77,13 +59,7 @@ def test_postgresql_stopped_and_started_gives_503_then_recovers(
     )
     server = rh.Server(cfg, tmp_path / "serve.log")
     try:
-        r = server.request(
-            "POST",
-            "/v1/rigs/rig-01/calibrations?activate=true",
-            "admin",
-            json=rh.calibration_body(),
-        )
-        assert r.status_code == 201, r.text
+        rh.activate_calibration(server)
         assert _episode(server, "before", rh.T0).status_code == 201
         assert _frame(server, "f-before", rh.T0 + 0.1, png).status_code == 202
         # a burst the single detection thread cannot keep up with: frames are still queued

@@ -26,7 +26,7 @@ import httpx
 import pytest
 import rel_helpers as rh
 import yaml
-from private_pg import PrivatePostgres, unavailable_reason
+from private_pg import PrivatePostgres
 from sqlalchemy import create_engine, text
 
 from service.config import load_settings, nominal_cameras
@@ -34,23 +34,6 @@ from service.config import load_settings, nominal_cameras
 EXAMPLE = rh.ROOT / "config" / "example.yaml"
 OUTAGE_S = 3.0
 FINAL = ("succeeded", "failed", "interrupted")
-
-
-@pytest.fixture
-def private_pg() -> Iterator[PrivatePostgres]:
-    why = unavailable_reason()
-    if why:
-        pytest.skip(f"no private PostgreSQL server: {why}")
-    try:
-        pg = PrivatePostgres()
-        pg.start()
-        pg.create_database()
-    except (RuntimeError, OSError) as e:
-        pytest.skip(f"could not start a private PostgreSQL server: {e}")
-    try:
-        yield pg
-    finally:
-        pg.destroy()
 
 
 @pytest.fixture

@@ -25,15 +25,12 @@ from typing import Any
 
 import cv2
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 
-from service.calibration.handeye import calibrate_handeye
+from service.calibration.handeye import Setup, calibrate_handeye
 from service.calibration.intrinsics import IntrinsicsConfig, calibrate_intrinsics
 from service.calibration.stereo import stereo_calibrate
-from service.geometry import R_to_rvec, T_from_rvec_tvec, invert, rotation_angle_rad
-from service.vision.apriltag import detect_tags
-from service.vision.camera import CameraModel
+from service.geometry import R_to_rvec, invert, rotation_angle_rad
 from service.vision.charuco import CharucoDetection, CharucoFrames, board_pose
 from service.vision.targets import CharucoSpec
 
@@ -112,57 +109,61 @@ def pose_error(A: Array, B: Array) -> tuple[float, float]:
 # --- ViSP Franka eye-in-hand ----------------------------------------------------------------
 
 
-def visp_eye_in_hand_figures() -> dict[str, Any]:
-    """Hand-eye on ViSP's 8 Franka poses: Calwatch, cv2.calibrateHandEye, ViSP's published eMc."""
-    d = DATA / "visp_franka_eye_in_hand"
-    exp = json.loads((d / "expected.json").read_text())
-    spec = chessboard_spec((9, 6), exp["board"]["square_length_m"])
-    c = exp["camera"]
-    cam = CameraModel(
-        model="pinhole",
-        width=c["width"],
-        height=c["height"],
-        K=np.array([[c["fx"], 0, c["cx"]], [0, c["fy"], c["cy"]], [0, 0, 1]]),
-        dist=np.zeros(5),
-    )
-    Ts, dets = [], []
-    for i in range(1, 9):
-        dets.append(chessboard_detection(d / f"franka_image-{i}.png", (9, 6), 11, 0.001))
-        v = np.array(yaml.safe_load((d / f"franka_pose_rPe_{i}.yaml").read_text())["data"])
-        v = v.ravel()
-        Ts.append(T_from_rvec_tvec(v[3:], v[:3]))  # ViSP pose vector: t (m), theta-u (rad)
-    published = np.array(exp["T_ee_camera"])
-    t0 = time.perf_counter()
-    r = calibrate_handeye(Ts, dets, cam, spec, setup="eye-in-hand")
-    elapsed = time.perf_counter() - t0
-    C = [board_pose(det, spec, cam).T_camera_board for det in dets]
+def _opencv_handeye(
+    G: list[Array], C: list[Array], published: Array
+) -> dict[str, tuple[float, float]]:
+    """cv2.calibrateHandEye's Tsai and Park on "gripper2base" poses ``G`` and "target2cam" poses
+    ``C`` (4x4 each): each one's (mm, deg) from ``published``."""
     cv: dict[str, tuple[float, float]] = {}
     for name, flag in (("tsai", cv2.CALIB_HAND_EYE_TSAI), ("park", cv2.CALIB_HAND_EYE_PARK)):
         R, t = cv2.calibrateHandEye(
-            [T[:3, :3] for T in Ts],
-            [T[:3, 3] for T in Ts],
-            [T[:3, :3] for T in C],
-            [T[:3, 3] for T in C],
+            [g[:3, :3] for g in G],
+            [g[:3, 3] for g in G],
+            [c[:3, :3] for c in C],
+            [c[:3, 3] for c in C],
             method=flag,
         )
         X = np.eye(4)
         X[:3, :3], X[:3, 3] = R, np.asarray(t).ravel()
         cv[name] = pose_error(X, published)
+    return cv
+
+
+def _handeye_figures(
+    s: Any, setup: Setup, C: list[Array], G: list[Array] | None = None
+) -> dict[str, Any]:
+    """Calwatch's hand-eye on the set ``s`` (a ``handeye_real.HandEyeSet``) against its published
+    X, beside OpenCV's on the board poses ``C`` (and "gripper2base" ``G``: the robot poses when
+    None), and ViSP's published mean residual."""
+    exp = json.loads((DATA / s.name / "expected.json").read_text())
+    published = s.published_X
+    t0 = time.perf_counter()
+    r = calibrate_handeye(s.T_base_ee, s.detections, s.camera, s.spec, setup=setup)
+    elapsed = time.perf_counter() - t0
     return {
-        "n_views": len(dets),
+        "n_views": len(s.detections),
         "calwatch_method": r.method,
         "calwatch_rms_px": r.rms_px,
         "calwatch_err_mm_deg": pose_error(r.X, published),
         "calwatch_sigma_mm": r.sigma_translation_mm,
         "calwatch_sigma_deg": r.sigma_rotation_deg,
-        "calwatch_initial_err_mm_deg": {s.method: pose_error(s.X, published) for s in r.initial},
-        "opencv_err_mm_deg": cv,
+        "calwatch_initial_err_mm_deg": {e.method: pose_error(e.X, published) for e in r.initial},
+        "opencv_err_mm_deg": _opencv_handeye(s.T_base_ee if G is None else G, C, published),
         "visp_residual_mm_deg": (
             exp["visp_mean_residual_translation_m"] * 1e3,
             exp["visp_mean_residual_rotation_deg"],
         ),
         "seconds": elapsed,
     }
+
+
+def visp_eye_in_hand_figures() -> dict[str, Any]:
+    """Hand-eye on ViSP's 8 Franka poses: Calwatch, cv2.calibrateHandEye, ViSP's published eMc."""
+    from handeye_real import visp_eye_in_hand
+
+    s = visp_eye_in_hand()
+    C = [board_pose(det, s.spec, s.camera).T_camera_board for det in s.detections]
+    return _handeye_figures(s, "eye-in-hand", C)
 
 
 # --- ViSP Franka eye-to-hand (one AprilTag on the hand) -----------------------------------
@@ -176,81 +177,23 @@ TAG_AS_BOARD_IDS = np.array([0, 1, 3, 2], dtype=np.int32)
 def visp_eye_to_hand_figures() -> dict[str, Any]:
     """Eye-to-hand on ViSP's 8 Franka poses (tag 36h11 on the hand): Calwatch's detector and
     hand-eye, cv2.solvePnP + cv2.calibrateHandEye on the same corners, ViSP's published rMc."""
-    d = DATA / "visp_franka_eye_to_hand"
-    exp = json.loads((d / "expected.json").read_text())
-    size = exp["tag"]["size_m"]
-    spec = CharucoSpec(
-        squares_x=3,
-        squares_y=3,
-        square_length_m=size,
-        marker_length_m=size / 2,
-        dictionary="DICT_4X4_50",
-    )
-    c = exp["camera"]
-    cam = CameraModel(
-        model="pinhole",
-        width=c["width"],
-        height=c["height"],
-        K=np.array([[c["fx"], 0, c["cx"]], [0, c["fy"], c["cy"]], [0, 0, 1]]),
-        dist=np.zeros(5),
-    )
-    Ts, dets, tag_px = [], [], []
-    for i in range(1, 9):
-        image = cv2.imread(str(d / f"franka_image-{i}.png"))
-        if image is None:
-            raise ValueError(f"franka_image-{i}.png: not an image")
-        tags = detect_tags(image, cam, size_m=size)
-        tag = next(t for t in tags if t.tag_id == exp["tag"]["id"])
-        tag_px.append(tag.corners_px.copy())
-        dets.append(
-            CharucoDetection(
-                ids=TAG_AS_BOARD_IDS,
-                corners_px=tag.corners_px.copy(),
-                n_markers=1,
-                image_size=(cam.width, cam.height),
-            )
-        )
-        v = np.array(yaml.safe_load((d / f"franka_pose_rPe_{i}.yaml").read_text())["data"])
-        v = v.ravel()
-        Ts.append(T_from_rvec_tvec(v[3:], v[:3]))
-    published = np.array(exp["T_base_camera"])
-    t0 = time.perf_counter()
-    r = calibrate_handeye(Ts, dets, cam, spec, setup="eye-to-hand")
-    elapsed = time.perf_counter() - t0
+    from handeye_real import visp_eye_to_hand
+
+    s = visp_eye_to_hand()
+    cam, size = s.camera, s.spec.square_length_m
     # plain OpenCV: IPPE_SQUARE on the tag corners, calibrateHandEye with base->gripper given
     # as "gripper2base" (OpenCV's eye-to-hand recipe); it returns T_base_camera.
     obj = np.array([[-1, 1, 0], [1, 1, 0], [1, -1, 0], [-1, -1, 0]], dtype=np.float64) * size / 2
-    R_t, t_t = [], []
-    for px in tag_px:  # the detection keeps its corners sorted by id: use the tag's order
+    C = []
+    for det in s.detections:  # the detection keeps its corners sorted by id: the tag's order
+        px = det.corners_px[np.searchsorted(det.ids, TAG_AS_BOARD_IDS)]
         ok, rv, tv = cv2.solvePnP(obj, px, cam.K, cam.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
         if not ok:
             raise ValueError("solvePnP failed on a tag")
-        R_t.append(cv2.Rodrigues(rv)[0])
-        t_t.append(tv)
-    G = [invert(T) for T in Ts]
-    cv: dict[str, tuple[float, float]] = {}
-    for name, flag in (("tsai", cv2.CALIB_HAND_EYE_TSAI), ("park", cv2.CALIB_HAND_EYE_PARK)):
-        R, t = cv2.calibrateHandEye(
-            [g[:3, :3] for g in G], [g[:3, 3] for g in G], R_t, t_t, method=flag
-        )
-        X = np.eye(4)
-        X[:3, :3], X[:3, 3] = R, np.asarray(t).ravel()
-        cv[name] = pose_error(X, published)
-    return {
-        "n_views": len(dets),
-        "calwatch_method": r.method,
-        "calwatch_rms_px": r.rms_px,
-        "calwatch_err_mm_deg": pose_error(r.X, published),
-        "calwatch_sigma_mm": r.sigma_translation_mm,
-        "calwatch_sigma_deg": r.sigma_rotation_deg,
-        "calwatch_initial_err_mm_deg": {s.method: pose_error(s.X, published) for s in r.initial},
-        "opencv_err_mm_deg": cv,
-        "visp_residual_mm_deg": (
-            exp["visp_mean_residual_translation_m"] * 1e3,
-            exp["visp_mean_residual_rotation_deg"],
-        ),
-        "seconds": elapsed,
-    }
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = cv2.Rodrigues(rv)[0], np.ravel(tv)
+        C.append(T)
+    return _handeye_figures(s, "eye-to-hand", C, [invert(T) for T in s.T_base_ee])
 
 
 # --- Bouguet's stereo example -------------------------------------------------------------

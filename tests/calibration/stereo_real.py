@@ -18,6 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from real_sets import chessboard_spec
 
 from service.vision.camera import CameraModel
 from service.vision.charuco import CharucoDetection, CharucoFrames
@@ -43,16 +44,6 @@ class StereoSet:
     covariances: tuple[Array | None, Array | None] = (None, None)
 
 
-def _spec(inner: tuple[int, int], square: float) -> CharucoSpec:
-    return CharucoSpec(
-        squares_x=inner[0] + 1,
-        squares_y=inner[1] + 1,
-        square_length_m=square,
-        marker_length_m=square / 2,
-        dictionary="DICT_4X4_50",
-    )
-
-
 def chessboard(path: Path, inner: tuple[int, int], win: int = 5) -> Array:
     """(N, 2) inner corners of a chessboard photo (findChessboardCorners + cornerSubPix)."""
     g = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
@@ -72,7 +63,7 @@ def _calibrated_pair(name: str, d: Path, square: float) -> StereoSet | None:
 
     if not d.is_dir():
         return None
-    spec = _spec((9, 6), square)
+    spec = chessboard_spec((9, 6), square)
     cams, covs, dets = [], [], []
     for side in ("left", "right"):
         ds = [_det(chessboard(d / f"{side}{n}.jpg", (9, 6)), (640, 480)) for n in _NAMES_13]
@@ -139,7 +130,7 @@ def ros_fisheye_stereo() -> StereoSet | None:
         left=cams[0],
         right=cams[1],
         pairs=pairs,
-        spec=_spec(inner, 1.0),
+        spec=chessboard_spec(inner, 1.0),
     )
 
 

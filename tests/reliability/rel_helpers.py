@@ -221,6 +221,16 @@ def with_retry(
         threading.Event().wait(min(float(r.headers.get("retry-after", "1")), 2.0))
 
 
+def post_frame(server: Server, meta: dict[str, Any], png: bytes) -> httpx.Response:
+    """POST one frame to rig-01 (``with_retry``: again while it answers 429); the final answer."""
+    r, _ = with_retry(
+        lambda: server.request(
+            "POST", "/v1/rigs/rig-01/frames", "ingest", files=frame_files(meta, png)
+        )
+    )
+    return r
+
+
 def activate_calibration(server: Server) -> None:
     """Store ``calibration_body()`` on rig-01 and make it the active calibration."""
     r = server.request(

@@ -154,14 +154,7 @@ def test_a_full_database_disk_answers_507_loses_nothing_and_recovers(
             "frame_id": f"f{i}",
             "episode_id": "long",
         }
-        r, _ = rh.with_retry(
-            lambda: server.request(
-                "POST",
-                "/v1/rigs/rig-01/frames",
-                "ingest",
-                files=rh.frame_files(meta, pngs[i % len(pngs)]),
-            )
-        )
+        r = rh.post_frame(server, meta, pngs[i % len(pngs)])
         answers.append((f"f{i}", r.status_code, r.text[:200]))
         if r.status_code == 202:
             assert r.json()["status"] == "queued", r.text

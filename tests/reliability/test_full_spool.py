@@ -66,14 +66,7 @@ def test_a_full_spool_disk_answers_507_loses_nothing_and_recovers(
             "frame_id": f"f{i}",
             "episode_id": "long",
         }
-        r, _ = rh.with_retry(
-            lambda: server.request(
-                "POST",
-                "/v1/rigs/rig-01/frames",
-                "ingest",
-                files=rh.frame_files(meta, pngs[i % len(pngs)]),
-            )
-        )
+        r = rh.post_frame(server, meta, pngs[i % len(pngs)])
         assert r.status_code in (202, 507), r.text
         if r.status_code == 202:
             assert r.json()["status"] == "queued"

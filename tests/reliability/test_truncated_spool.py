@@ -48,14 +48,7 @@ def test_a_truncated_spool_file_fails_its_frame_and_the_rest_is_analysed(
                 "frame_id": f"f{k}",
                 "episode_id": "ep",
             }
-            resp, _ = rh.with_retry(
-                lambda: server.request(
-                    "POST",
-                    "/v1/rigs/rig-01/frames",
-                    "ingest",
-                    files=rh.frame_files(meta, pngs[k % len(pngs)]),
-                )
-            )
+            resp = rh.post_frame(server, meta, pngs[k % len(pngs)])
             assert resp.status_code == 202 and resp.json()["status"] == "queued", resp.text
             return f"f{k}"
 

@@ -26,9 +26,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.calibration.intrinsics_refine import (
+    Decisions,
     Refined,
     combined_covariance,
     refine,
+    refine_decided,
+    warp_p_value,
     with_leave_out,
 )
 from service.calibration.intrinsics_uncertainty import (
@@ -60,6 +63,18 @@ class NotEnoughViews(BadInput):
     """Too few usable views for the requested model (the message lists why frames were dropped)."""
 
     code = "not_enough_views"
+
+
+class InitialSolveFailed(NotEnoughViews):
+    """OpenCV's solve that starts the refinement failed (``cv2.fisheye.calibrate`` cannot
+    estimate its initial board poses from views this few or this oblique)."""
+
+
+def _cv2_message(e: Exception) -> str:
+    """The one-line reason of a cv2.error (its ``err`` text, else the whole message)."""
+    err = getattr(e, "err", None)
+    text = str(err) if err else str(e)
+    return " ".join(text.split())[:200]
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
@@ -399,7 +414,14 @@ def _fit(
 ) -> _Fit:
     from service.calibration.intrinsics_refine import _project_only
 
-    K, dist, rvecs, tvecs = _solve(model, obj, img, size, fixed)
+    try:
+        K, dist, rvecs, tvecs = _solve(model, obj, img, size, fixed)
+    except cv2.error as e:
+        raise InitialSolveFailed(
+            f"OpenCV's initial {model} solve failed on {len(obj)} views "
+            f"({_cv2_message(e)}): the views are too few or too oblique for its initial "
+            "estimate; add views that show the board more squarely and fill more of the image"
+        ) from e
     residuals = [
         _project_only(model, o, r, t, K, dist) - i
         for o, i, r, t in zip(obj, img, rvecs, tvecs, strict=True)
@@ -703,57 +725,37 @@ def _refined(
 
     The warp is fitted, then kept only when a Wald test (its fitted value against its formal
     covariance, chi-square with 2 degrees of freedom) rejects a flat board at ``WARP_ALPHA``;
-    otherwise the solve is redone with the board flat.
+    otherwise the solve is redone with the board flat. The leave-views-out solves redo both
+    decisions (the per-corner rejection and the warp test) on each subset.
     """
-    from scipy.stats import chi2
-
     extent = _board_extent(spec)
-
-    def run(warp: bool) -> Refined:
-        return refine(
-            model,
-            obj,
-            img,
-            extent,
-            fit.K,
-            fit.dist,
-            fit.rvecs,
-            fit.tvecs,
-            fixed=fit.fixed,
-            param_names=PARAM_NAMES[model],
-            fit_warp=warp,
-            outlier_k=cfg.corner_outlier_k,
-            leave_out=False,
-        )
-
+    decisions = Decisions(
+        param_names=PARAM_NAMES[model],
+        fixed=fit.fixed,
+        outlier_k=cfg.corner_outlier_k,
+        fit_board_warp=cfg.fit_board_warp,
+        warp_alpha=WARP_ALPHA,
+    )
+    ref, warped = refine_decided(
+        model, obj, img, extent, fit.K, fit.dist, fit.rvecs, fit.tvecs, decisions
+    )
+    if cfg.leave_out:
+        ref = with_leave_out(model, obj, img, extent, ref, decisions=decisions)
     test: dict[str, Any] = {"fitted_mm": [0.0, 0.0], "sigma_mm": [0.0, 0.0], "p_value": None}
-    ref = run(cfg.fit_board_warp)
-    keep = False
-    if cfg.fit_board_warp:
+    if warped is not None:
         P = len(PARAM_NAMES[model])
-        w = ref.warp_m
-        Cw = ref.cov_formal[P:, P:]
-        try:
-            stat = float(w @ np.linalg.solve(Cw, w))
-        except np.linalg.LinAlgError:
-            stat = 0.0
-        p = float(chi2.sf(stat, 2))
-        keep = p < WARP_ALPHA
-        if keep and cfg.leave_out:
-            ref = with_leave_out(model, obj, img, extent, ref)
-        cov_w = combined_covariance(ref.cov_formal, ref.cov_leave_out, ref.n_groups)
+        # the warp's sigma: from the kept solve (leave-out included) when it is the warped one
+        src = ref if ref.fit_warp else warped
+        cov_w = combined_covariance(src.cov_formal, src.cov_leave_out, src.n_groups)
         sw = np.sqrt(np.clip(np.diag(cov_w[P:, P:]), 0.0, None))
+        w = warped.warp_m
         test = {
             "fitted_mm": [1e3 * float(w[0]), 1e3 * float(w[1])],
             "sigma_mm": [1e3 * float(sw[0]), 1e3 * float(sw[1])],
-            "p_value": p,
+            "p_value": warp_p_value(warped),
         }
-        if not keep:
-            ref = run(False)
-    if cfg.leave_out and ref.cov_leave_out is None:
-        ref = with_leave_out(model, obj, img, extent, ref)
     cov = combined_covariance(ref.cov_formal, ref.cov_leave_out, ref.n_groups)
-    test["used"] = keep
+    test["used"] = ref.fit_warp
     return ref, cov, test
 
 

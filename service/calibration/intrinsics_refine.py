@@ -74,7 +74,7 @@ class Refined:
     cov_formal: (P + 2, P + 2) covariance of intrinsics and warp from the Jacobian and the
     inliers' residual variance (0 in a held parameter's row and column); cov_leave_out: the same
     from the spread of the leave-views-out solves (``n_groups`` groups of views, each left out
-    in turn and the rest re-solved from this solution, the corners' inlier flags kept; the
+    in turn and the rest re-solved from this solution, redoing what ``with_leave_out`` says; the
     grouped jackknife (G - 1) / G * sum of the outer products of their deviations from their
     mean; None with fewer than 3 views); sigma_px: the robust per-axis corner noise; rss and dof of the inliers.
     """
@@ -330,16 +330,23 @@ def refine(
     max_rounds: int = 5,
     max_iterations: int = 50,
     leave_out: bool = True,
+    inliers0: Sequence[BoolArray] | None = None,
 ) -> Refined:
     """Refine OpenCV's solve (K (3, 3), dist, per-view rvecs / tvecs (3,)) of views with board
-    points obj[i] (N_i, 3) and corners img[i] (N_i, 2)."""
+    points obj[i] (N_i, 3) and corners img[i] (N_i, 2); ``inliers0``: the corners' inlier flags
+    to start the rejection from (every corner in by default; the rejection is redone either
+    way, a corner left out coming back in when its residual allows)."""
     free = np.array([n not in fixed for n in param_names])
     prob = _Problem(model, obj, img, extent, free, fit_warp)
     theta = intrinsics_vector(K, dist)
     warp = np.zeros(N_WARP)
     rv = [np.asarray(r, dtype=np.float64).copy() for r in rvecs]
     tv = [np.asarray(t, dtype=np.float64).copy() for t in tvecs]
-    inliers: list[BoolArray] = [np.ones(len(o), dtype=bool) for o in obj]
+    inliers: list[BoolArray] = (
+        [np.ones(len(o), dtype=bool) for o in obj]
+        if inliers0 is None
+        else [np.asarray(m, dtype=bool).copy() for m in inliers0]
+    )
     total_it = 0
     for _ in range(max_rounds):
         theta, warp, rv, tv, it = _lm(prob, theta, warp, rv, tv, inliers, max_iterations)
@@ -385,6 +392,90 @@ def refine(
     return with_leave_out(model, obj, img, extent, out, max_iterations) if leave_out else out
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Decisions:
+    """What a solve decides from its data, redone on every leave-out subset.
+
+    ``param_names``, ``fixed``: the intrinsics and those held; ``outlier_k``: the per-corner
+    rejection (0: none); ``fit_board_warp``: the warp is tried, and kept only when its Wald test
+    (``warp_p_value``) rejects a flat board at ``warp_alpha``.
+    """
+
+    param_names: tuple[str, ...]
+    fixed: tuple[str, ...] = ()
+    outlier_k: float = 4.0
+    fit_board_warp: bool = True
+    warp_alpha: float = 1e-3
+
+
+def warp_p_value(ref: Refined) -> float:
+    """p-value of the Wald test of ``ref``'s fitted warp (its formal covariance, chi-square with
+    2 degrees of freedom) against a flat board; 1 when the warp was not fitted."""
+    from scipy.stats import chi2
+
+    if not ref.fit_warp:
+        return 1.0
+    P = ref.theta.size
+    w = ref.warp_m
+    try:
+        stat = float(w @ np.linalg.solve(ref.cov_formal[P:, P:], w))
+    except np.linalg.LinAlgError:
+        stat = 0.0
+    return float(chi2.sf(stat, 2)) if np.isfinite(stat) else 1.0
+
+
+def refine_decided(
+    model: ModelName,
+    obj: Sequence[Array],
+    img: Sequence[Array],
+    extent: tuple[float, float, float, float],
+    K: Array,
+    dist: Array,
+    rvecs: Sequence[Array],
+    tvecs: Sequence[Array],
+    decisions: Decisions,
+    max_iterations: int = 50,
+    inliers0: Sequence[BoolArray] | None = None,
+) -> tuple[Refined, Refined | None]:
+    """``refine`` with the per-corner rejection and the warp decision of ``decisions`` (no
+    leave-out): the solve kept, and the one with the warp fitted (None when not tried). The
+    flat re-solve after a rejected warp starts where the warped one did (started from the warped
+    solution, the corner rejection can stop elsewhere: the OpenCV tutorial's fx moved 3 %)."""
+
+    def run(
+        warp: bool,
+        K: Array,
+        dist: Array,
+        rv: Sequence[Array],
+        tv: Sequence[Array],
+        inl: Sequence[BoolArray] | None,
+    ) -> Refined:
+        return refine(
+            model,
+            obj,
+            img,
+            extent,
+            K,
+            dist,
+            rv,
+            tv,
+            fixed=decisions.fixed,
+            param_names=decisions.param_names,
+            fit_warp=warp,
+            outlier_k=decisions.outlier_k,
+            max_iterations=max_iterations,
+            leave_out=False,
+            inliers0=inl,
+        )
+
+    if not decisions.fit_board_warp:
+        return run(False, K, dist, rvecs, tvecs, inliers0), None
+    warped = run(True, K, dist, rvecs, tvecs, inliers0)
+    if warp_p_value(warped) < decisions.warp_alpha:
+        return warped, warped
+    return run(False, K, dist, rvecs, tvecs, inliers0), warped
+
+
 def with_leave_out(
     model: ModelName,
     obj: Sequence[Array],
@@ -392,27 +483,53 @@ def with_leave_out(
     extent: tuple[float, float, float, float],
     ref: Refined,
     max_iterations: int = 50,
+    decisions: Decisions | None = None,
 ) -> Refined:
-    """``ref`` with its leave-views-out covariance (unchanged with fewer than 3 views)."""
+    """``ref`` with its leave-views-out covariance (unchanged with fewer than 3 views).
+
+    With ``decisions``, each leave-out solve redoes what the whole solve decided from the data:
+    the per-corner rejection (from every corner in, as the whole solve starts: started from
+    ``ref``'s flags instead, it stops at their fixed point and the right camera of the ROS
+    fisheye stereo set reads cy 0.53 of its from-scratch spread) and the warp test, warm-started
+    from ``ref``, so the spread includes their variability; without, it keeps ``ref``'s inlier
+    flags and warp choice. A subset that keeps a warp the whole solve did not contributes only its intrinsics;
+    one that drops a warp the whole solve kept contributes a warp of 0.
+    """
     groups = groups_of(len(obj))
     if len(groups) < 3:
         return ref
     prob_cols = np.concatenate([ref.free, np.full(N_WARP, ref.fit_warp)])
+    K0, d0 = _K_dist(ref.theta)
     deltas = []
     for g in groups:
         rest = np.setdiff1d(np.arange(len(obj)), g)
-        sub = _Problem(
-            model, [obj[v] for v in rest], [img[v] for v in rest], extent, ref.free, ref.fit_warp
-        )
-        t_g, w_g, _, _, _ = _lm(
-            sub,
-            ref.theta,
-            ref.warp_m,
-            [ref.rvecs[v] for v in rest],
-            [ref.tvecs[v] for v in rest],
-            [ref.inliers[v] for v in rest],
-            max_iterations,
-        )
+        o_g, i_g = [obj[v] for v in rest], [img[v] for v in rest]
+        rv_g, tv_g = [ref.rvecs[v] for v in rest], [ref.tvecs[v] for v in rest]
+        if decisions is not None:
+            r_g, _ = refine_decided(
+                model,
+                o_g,
+                i_g,
+                extent,
+                K0,
+                d0,
+                rv_g,
+                tv_g,
+                decisions,
+                max_iterations,
+            )
+            t_g, w_g = r_g.theta, r_g.warp_m
+        else:
+            sub = _Problem(model, o_g, i_g, extent, ref.free, ref.fit_warp)
+            t_g, w_g, _, _, _ = _lm(
+                sub,
+                ref.theta,
+                ref.warp_m,
+                rv_g,
+                tv_g,
+                [ref.inliers[v] for v in rest],
+                max_iterations,
+            )
         deltas.append(np.concatenate([t_g, w_g])[prob_cols])
     D = np.array(deltas)
     D -= D.mean(axis=0)

@@ -446,3 +446,37 @@ def test_the_report_says_which_coefficients_were_held_and_how_far_the_data_reach
         and "px from the principal point" in (doc["summary"]["data_reach"])
     )
     assert "held_at_zero" in render_html(data)
+
+
+TESTS_REAL = Path(__file__).resolve().parents[2] / "tests" / "data" / "real"
+
+
+@pytest.mark.skipif(
+    not (TESTS_REAL / "ros_fisheye_stereo").is_dir(),
+    reason=f"{TESTS_REAL / 'ros_fisheye_stereo'} is absent",
+)
+def test_a_failed_fisheye_initial_estimate_is_a_clear_bad_input() -> None:
+    """Views of the real ROS fisheye stereo left camera on which cv2.fisheye.calibrate cannot
+    estimate its initial poses (left-0000, -0016, -0036: each alone fails there) give
+    InitialSolveFailed, a NotEnoughViews (BadInput) saying the views are too few or too oblique,
+    not a raw cv2.error."""
+    from real_sets import chessboard_detection, chessboard_spec
+
+    from service.calibration.intrinsics import InitialSolveFailed
+    from service.errors import BadInput
+
+    d = TESTS_REAL / "ros_fisheye_stereo"
+    files = ["left-0000.png", "left-0016.png", "left-0036.png"]
+    dets = [chessboard_detection(d / f, (6, 8), 5, 0.1) for f in files]
+    frames = CharucoFrames(
+        indices=(0, 1, 2),
+        names=tuple(files),
+        detections=tuple(dets),
+        dropped=(),
+        image_size=dets[0].image_size,
+    )
+    cfg = IntrinsicsConfig(min_views=3, cross_validate=False, outlier_floor_px=10.0)
+    with pytest.raises(InitialSolveFailed, match="too few or too oblique") as e:
+        calibrate_intrinsics(frames, chessboard_spec((6, 8), 1.0), "fisheye", config=cfg)
+    assert isinstance(e.value, BadInput) and isinstance(e.value.__cause__, cv2.error)
+    assert "\n" not in str(e.value), str(e.value)

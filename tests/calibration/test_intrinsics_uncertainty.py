@@ -20,6 +20,7 @@ from calib_sim import (
 )
 
 from service.calibration.intrinsics import (
+    InitialSolveFailed,
     IntrinsicsConfig,
     IntrinsicsResult,
     calibrate_intrinsics,
@@ -199,7 +200,7 @@ def test_board_warp_is_measured_in_mm_and_kept_only_when_real() -> None:
     assert all(abs(x) < 0.05 for x in flat.board_warp["fitted_mm"])
 
 
-SEEDS = (1, 2, 3, 4, 5)
+SEEDS = (1, 2, 3)
 
 
 def _seed_solve(model: str, seed: int) -> tuple[CameraModel, IntrinsicsResult]:
@@ -214,14 +215,15 @@ def _seed_solve(model: str, seed: int) -> tuple[CameraModel, IntrinsicsResult]:
 
 
 def test_sigma_matches_the_spread_over_seeds() -> None:
-    """On captures with nothing unmodelled (seeds 1-5 of each lens: true projections plus 0.2 px
+    """On captures with nothing unmodelled (seeds 1-3 of each lens: true projections plus 0.2 px
     noise) the reported 1-sigma is what the errors are, pooled over the three lenses: the rms over
     seeds and parameters of error / sigma for fx, fy, cx, cy lies within x1.5 of 1, and so does
     the rms projection error over the image (rotation removed) against its predicted rms (the
-    projection covariance). Pooled because one lens's five seeds scatter too much: its projection
-    error is dominated by one or two directions (measured per lens, z 0.77 / 0.76 / 0.89 and
-    projection 1.07 / 0.77 / 0.66 for pinhole / rational / fisheye; the fisheye's 0.66 is the
-    formal covariance's own, the leave-out spread raising none of its sigmas)."""
+    projection covariance). Measured: seeds 1-3 z 0.83, projection 0.77; seeds 1-5 z 0.81,
+    projection 0.87 (3 seeds keep the test at 9 solves). Pooled because one lens's seeds scatter
+    too much: its projection error is dominated by one or two directions (measured per lens over
+    seeds 1-5, z 0.77 / 0.76 / 0.89 and projection 1.06 / 0.67 / 0.64 for pinhole / rational /
+    fisheye)."""
     z, err2, pred2 = [], [], []
     g = image_grid(SIZE[0], SIZE[1])
     for model in ("pinhole", "rational", "fisheye"):
@@ -279,12 +281,16 @@ def _leave_out_spread(
 ) -> dict[str, float]:
     """The leave-views-out spread measured by re-calibrating from scratch (OpenCV's solve and the
     refinement) without each group of ``groups_of`` in turn: the grouped jackknife 1-sigma of
-    each parameter."""
+    each parameter. A subset on which OpenCV's initial solve fails (InitialSolveFailed: on the
+    ROS fisheye stereo left camera, one group of 12 views, cv2.fisheye.calibrate 'Too few image
+    points can be undistorted to estimate the initial pose') is left out of the reference, the
+    jackknife taken over the groups that solve; at most one group may fail."""
     M = len(frames.detections)
     sub = IntrinsicsConfig(
         min_views=3, cross_validate=False, leave_out=False, outlier_floor_px=10.0
     )
     thetas = []
+    failed = 0
     for g in groups_of(M):
         keep = [i for i in range(M) if i not in set(g.tolist())]
         f = CharucoFrames(
@@ -294,8 +300,13 @@ def _leave_out_spread(
             dropped=(),
             image_size=frames.image_size,
         )
-        e = calibrate_intrinsics(f, spec, model, config=sub).camera  # type: ignore[arg-type]
+        try:
+            e = calibrate_intrinsics(f, spec, model, config=sub).camera  # type: ignore[arg-type]
+        except InitialSolveFailed:
+            failed += 1
+            continue
         thetas.append([e.fx, e.fy, e.cx, e.cy, *e.dist])
+    assert failed <= 1, f"{failed} leave-out subsets failed OpenCV's initial solve"
     T = np.array(thetas)
     G = len(T)
     sd = np.sqrt((G - 1) / G * np.sum((T - T.mean(axis=0)) ** 2, axis=0))
@@ -384,20 +395,8 @@ def _chessboard(name: str) -> tuple[CharucoFrames, CharucoSpec]:
 
 REAL_SETS = _real_sets()
 
-#: what does not hold yet, measured
-_XFAIL = {
-    "ros_fisheye_stereo_left": (
-        "the reference itself cannot be computed: re-calibrating from scratch without one group "
-        "of the 12 views fails in cv2.fisheye.calibrate ('Too few image points can be undistorted "
-        "to estimate the initial pose'), so there is no leave-out spread to compare with"
-    ),
-    "ros_fisheye_stereo_right": (
-        "measured ratios 0.36-0.77 (cy 0.36, k1-k4 0.50-0.51, fx 0.66): the calibration's own "
-        "leave-out solves (warm-started, the corners' inlier flags and the warp decision kept) "
-        "give cy 0.63 px against 1.74 px re-solved from scratch (which redo the corner rejection, "
-        "91 of 576 corners here, and the warp test, p 1e-118, on each subset)"
-    ),
-}
+#: what does not hold yet, measured (nothing now)
+_XFAIL: dict[str, str] = {}
 
 
 def _real_params() -> list[object]:
@@ -421,7 +420,8 @@ def test_sigma_is_within_2x_of_the_leave_out_spread_on_real_sets(name: str, mode
     refinement, without each group of views in turn). Measured ratios: tutorial (4 views)
     0.57-1.05 (fx 1-sigma 75 px: with 4 views, leaving one out moves the focal length by tens of
     px); industrial (14 views) 0.76-1.36; Bouguet's left and right (13 views each) 0.76-1.03;
-    ROS fisheye (24 views) 0.53-0.96."""
+    ROS fisheye (24 views) 0.53-0.96; ROS fisheye stereo (12 views) left 1.01-1.70 (the
+    reference over the 9 of 10 groups whose from-scratch solve starts), right 0.83-1.05."""
     if name in ("opencv_charuco_tutorial", "industrial_calibration_charuco_handeye"):
         frames, spec = _charuco(name)
     else:

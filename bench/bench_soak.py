@@ -199,6 +199,10 @@ class Rig:
         self.episode_of: dict[int, str] = {}
         self._ep_lock = threading.Lock()
         self._ep_ready = threading.Condition(self._ep_lock)
+        # Each sender's next frame time (run-relative s): an episode is ended only once every
+        # camera has sent (or dropped) its frames, as a recorder ends it after its last frame.
+        self.sent_until_s: dict[int, float] = {}
+        self._sent = threading.Condition()
 
     def _episode_id(self, t_rel: float) -> str | None:
         """The episode recording at ``t_rel``, once started (waits briefly for its start)."""
@@ -231,6 +235,7 @@ class Rig:
             while not self.stop.is_set():
                 t_rel = n / FPS
                 if t_rel >= self.mode.duration_s:
+                    self._sent_to(cam, float("inf"))
                     return
                 wait = self.t0 + t_rel - time.time()
                 if wait > 0:
@@ -240,6 +245,7 @@ class Rig:
                     with self.counts.lock:
                         self.counts.dropped += 1
                     n += 1
+                    self._sent_to(cam, n / FPS)
                     continue
                 ep = self._episode_id(t_rel)
                 if ep is None:
@@ -277,6 +283,26 @@ class Rig:
                             else:
                                 self.counts.sampled_out += 1
                 n += 1
+                self._sent_to(cam, n / FPS)
+
+    def _sent_to(self, cam: int, t_rel: float) -> None:
+        with self._sent:
+            self.sent_until_s[cam] = t_rel
+            self._sent.notify_all()
+
+    def _wait_senders_past(self, t_rel: float, timeout_s: float = 30.0) -> None:
+        """Until every camera's sender is past ``t_rel`` (or stopped, or ``timeout_s``)."""
+        with self._sent:
+            self._sent.wait_for(
+                lambda: (
+                    self.stop.is_set()
+                    or (
+                        len(self.sent_until_s) == len(self.ids)
+                        and min(self.sent_until_s.values()) >= t_rel
+                    )
+                ),
+                timeout_s,
+            )
 
     def states(self) -> None:
         dt = 1.0 / STATES_HZ
@@ -346,7 +372,9 @@ class Rig:
                     ep_or_none = self.episode_of.get(k)
                     if ep_or_none is None:
                         continue
-                    end = self.t0 + min((k + 1) * E, self.mode.duration_s)
+                    end_rel = min((k + 1) * E, self.mode.duration_s)
+                    self._wait_senders_past(end_rel)
+                    end = self.t0 + end_rel
                     r = h.post(
                         f"/v1/rigs/arm-1/episodes/{ep_or_none}/end",
                         json={"ended_at": end},

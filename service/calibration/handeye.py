@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import cv2
 import numpy as np
@@ -105,14 +105,42 @@ class InitialSolution:
     rms_px: float
 
 
+class HandEyeUnknowns:
+    """The names of a hand-eye result's two unknowns and the warnings of their uncertainties,
+    shared by the corner-based and the pose-based results (``_samples`` names what each
+    uncertainty's samples are)."""
+
+    __slots__ = ()
+    _samples: ClassVar[str]
+    setup: Setup
+    uncertainty_X: PoseUncertainty | None
+    uncertainty_Z: PoseUncertainty | None
+
+    @property
+    def x_name(self) -> str:
+        return unknown_names(self.setup)[0]
+
+    @property
+    def z_name(self) -> str:
+        return unknown_names(self.setup)[1]
+
+    @property
+    def warnings(self) -> list[str]:
+        """What the uncertainty components say a user should know (empty when nothing)."""
+        named = ((self.x_name, self.uncertainty_X), (self.z_name, self.uncertainty_Z))
+        return pose_warnings(named, self._samples)
+
+
 @dataclass(frozen=True, slots=True, kw_only=True)
-class HandEyeResult:
+class HandEyeResult(HandEyeUnknowns):
     """Hand-eye result. X, Z as in the module docstring; sigmas are 1-sigma per axis.
 
     sigma_X_t_mm (3,) in the parent frame, sigma_X_r_deg (3,) about X's own axes; likewise Z:
     the totals of ``uncertainty_X`` / ``uncertainty_Z`` (their components: formal, FK,
     leave-k-out; None when not refined). per_view_rms_px (M,); residuals_px per view (N_i, 2).
     """
+
+    _samples: ClassVar[str] = "poses"
 
     setup: Setup
     method: str
@@ -133,20 +161,6 @@ class HandEyeResult:
     sigma_px: float | None = None
     robot_sigma_mm: float | None = None
     robot_sigma_deg: float | None = None
-
-    @property
-    def x_name(self) -> str:
-        return unknown_names(self.setup)[0]
-
-    @property
-    def z_name(self) -> str:
-        return unknown_names(self.setup)[1]
-
-    @property
-    def warnings(self) -> list[str]:
-        """What the uncertainty components say a user should know (empty when nothing)."""
-        named = ((self.x_name, self.uncertainty_X), (self.z_name, self.uncertainty_Z))
-        return pose_warnings(named, "poses")
 
     @property
     def sigma_translation_mm(self) -> float:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
@@ -31,11 +31,11 @@ from service.calibration.bundle import Loss, robust_weights
 from service.calibration.handeye import (
     METHODS,
     DegenerateHandEye,
+    HandEyeUnknowns,
     Setup,
     check_motion,
     closed_form,
     robot_motions,
-    unknown_names,
 )
 from service.calibration.handeye_uncertainty import (
     LeaveKOut,
@@ -43,7 +43,6 @@ from service.calibration.handeye_uncertainty import (
     combine_X_Z,
     default_k,
     jackknife,
-    pose_warnings,
 )
 from service.errors import BadInput
 from service.geometry import GeometryError, validate_T
@@ -53,12 +52,14 @@ F_SCALE_SIGMA = 3.0
 
 
 @dataclass(frozen=True, slots=True, kw_only=True)
-class PoseHandEyeResult:
+class PoseHandEyeResult(HandEyeUnknowns):
     """Hand-eye from pose pairs: X, Z as in ``handeye``; residuals (M, 6) per sample.
 
     sigma_sample_mm / sigma_sample_deg: the per-axis noise of one sample the residuals imply;
     rms_mm / rms_deg: the residuals' RMS translation length and rotation angle.
     """
+
+    _samples: ClassVar[str] = "samples"
 
     setup: Setup
     method: str
@@ -75,20 +76,6 @@ class PoseHandEyeResult:
     initial: tuple[tuple[str, Array], ...] = field(repr=False)
     robot_sigma_mm: float | None
     robot_sigma_deg: float | None
-
-    @property
-    def x_name(self) -> str:
-        return unknown_names(self.setup)[0]
-
-    @property
-    def z_name(self) -> str:
-        return unknown_names(self.setup)[1]
-
-    @property
-    def warnings(self) -> list[str]:
-        """What the uncertainty components say a user should know (empty when nothing)."""
-        named = ((self.x_name, self.uncertainty_X), (self.z_name, self.uncertainty_Z))
-        return pose_warnings(named, "samples")
 
     def to_json(self) -> dict[str, Any]:
         return {

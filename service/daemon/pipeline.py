@@ -420,8 +420,14 @@ class Pipeline:
             camera_id=camera_id, timestamp=timestamp, episode_id=episode_id, frame_id=frame_id
         )
 
-    def accept(self, rig_id: str, meta: FrameMeta, data: bytes) -> FrameAck:
-        """Take one frame; raises the API's errors (404, 413, 415, 422, 429, 507)."""
+    def accept(
+        self, rig_id: str, meta: FrameMeta, data: bytes, *, screened: bool = False
+    ) -> FrameAck:
+        """Take one frame; raises the API's errors (404, 413, 415, 422, 429, 507).
+
+        ``screened``: the caller already ran :func:`~service.daemon.images.screen_frame` on
+        these bytes (the frames route does), so the structure check is not run a second time.
+        """
         rig = self.settings.rig(rig_id)
         if rig is None:
             raise NotFound(
@@ -459,7 +465,8 @@ class Pipeline:
         sampled = self._sampler.wants(key, meta.timestamp, rig.monitoring.sample_hz)
         if not collecting and not sampled:
             return FrameAck(frame_id=uid, status="sampled_out")
-        check_integrity(data, head)  # a truncated JPEG would still decode
+        if not screened:
+            check_integrity(data, head)  # a truncated JPEG would still decode
         gray: Gray | None = None
         if collecting:
             assert self.collectors is not None

@@ -49,7 +49,9 @@ class FrameAckLike(Protocol):
 class Ingest(Protocol):
     """What the frames endpoint needs of the daemon's pipeline."""
 
-    def accept(self, rig_id: str, meta: Any, data: bytes) -> FrameAckLike: ...
+    def accept(
+        self, rig_id: str, meta: Any, data: bytes, *, screened: bool = False
+    ) -> FrameAckLike: ...
 
     def meta(
         self, camera_id: str, timestamp: float, episode_id: str | None, frame_id: str | None
@@ -278,7 +280,8 @@ async def post_frame(request: Request, rig: RigId) -> JSONResponse:
                 height=cam_cfg.height,
                 max_side_px=settings.ingest.max_image_side_px,
             )
-        return ingest.accept(rig, frame_meta, data)
+        # screened: the structure check above is the only one this frame needs
+        return ingest.accept(rig, frame_meta, data, screened=cam_cfg is not None)
 
     try:
         ack = await run_in_threadpool(take)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import struct
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
@@ -57,12 +58,18 @@ def image_header(data: bytes, *, max_side_px: int) -> ImageHeader:
     return head
 
 
-def _jpeg_header(data: bytes) -> ImageHeader:
-    i = 2
-    n = len(data)
+def _jpeg_segments(data: bytes) -> Iterator[tuple[int, int, int]]:
+    """``(offset, marker, length)`` of each marker segment that has a length, from the start.
+
+    Fill bytes and the markers without a length (SOI, TEM, RSTn) are stepped over; a byte that
+    is not 0xFF where a marker should be is yielded as marker ``-1`` (and ends the walk). The
+    walk steps by the declared length without checking it: the caller judges it.
+    """
+    i, n = 2, len(data)
     while i + 4 <= n:
         if data[i] != 0xFF:
-            break
+            yield i, -1, 0
+            return
         marker = data[i + 1]
         if marker == 0xFF:  # fill byte
             i += 1
@@ -70,13 +77,21 @@ def _jpeg_header(data: bytes) -> ImageHeader:
         if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
             i += 2
             continue
-        (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+        (length,) = struct.unpack_from(">H", data, i + 2)
+        yield i, marker, length
+        i += 2 + length
+
+
+def _jpeg_header(data: bytes) -> ImageHeader:
+    n = len(data)
+    for i, marker, _length in _jpeg_segments(data):
+        if marker < 0:
+            break
         if marker in _SOF:
             if i + 9 > n:
                 break
             h, w = struct.unpack(">HH", data[i + 5 : i + 9])
             return ImageHeader(media_type="image/jpeg", ext="jpg", width=w, height=h)
-        i += 2 + length
     raise InvalidImage("the JPEG is truncated or has no frame header (SOF); send the whole file")
 
 
@@ -111,21 +126,13 @@ def check_integrity(data: bytes, head: ImageHeader) -> None:
 
 def _check_jpeg_segments(data: bytes) -> None:
     """422 unless the JPEG's marker segments chain whole from its start to a start of scan."""
-    i, n = 2, len(data)
+    n = len(data)
     seen_sof = False
-    while i + 4 <= n:
-        if data[i] != 0xFF:
+    for i, marker, length in _jpeg_segments(data):
+        if marker < 0:
             raise InvalidImage(
                 "the JPEG is corrupt (a marker segment is broken); send the file unaltered"
             )
-        marker = data[i + 1]
-        if marker == 0xFF:  # fill byte
-            i += 1
-            continue
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
-            i += 2
-            continue
-        (length,) = struct.unpack_from(">H", data, i + 2)
         if length < 2 or i + 2 + length > n:
             break
         if marker in _SOF:
@@ -134,7 +141,6 @@ def _check_jpeg_segments(data: bytes) -> None:
             if not seen_sof:
                 break
             return
-        i += 2 + length
     raise InvalidImage(
         "the JPEG is truncated or corrupt (no frame and scan headers); send the whole file"
     )

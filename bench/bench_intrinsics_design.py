@@ -27,7 +27,10 @@ from calib_sim import (
     random_X,
 )
 
-from service.calibration.intrinsics import PARAM_NAMES, _project_with_jacobian
+from service.calibration.intrinsics_projection import PARAM_NAMES
+from service.calibration.intrinsics_projection import (
+    project_with_jacobian as _project_with_jacobian,
+)
 from service.vision.camera import CameraModel
 from service.vision.targets import CharucoSpec
 

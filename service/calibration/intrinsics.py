@@ -25,6 +25,13 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from service.calibration.intrinsics_projection import (
+    PARAM_NAMES as PARAM_NAMES,  # re-exported: the public name of the parameter order
+)
+from service.calibration.intrinsics_projection import (
+    project_only,
+    project_with_jacobian,
+)
 from service.calibration.intrinsics_refine import (
     Decisions,
     Refined,
@@ -50,11 +57,6 @@ from service.vision.targets import CharucoSpec
 Array = NDArray[np.float64]
 Verdict = Literal["good", "fair", "suspect"]
 
-PARAM_NAMES: dict[str, tuple[str, ...]] = {
-    "pinhole": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3"),
-    "rational": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
-    "fisheye": ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"),
-}
 
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
 
@@ -373,24 +375,6 @@ def _solve(
     )
 
 
-def _project_with_jacobian(
-    model: ModelName, obj: Array, rvec: Array, tvec: Array, K: Array, dist: Array
-) -> tuple[Array, Array, Array]:
-    """Projection (N, 2), d/d intrinsics (2N, P) in PARAM_NAMES order, d/d (rvec, tvec) (2N, 6)."""
-    if model == "fisheye":
-        px, J = cv2.fisheye.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, K, dist.reshape(1, 4))
-        Jf: Array = np.asarray(
-            J, dtype=np.float64
-        )  # (2N, 15): f(2), c(2), k(4), rvec(3), tvec(3), alpha
-        return np.asarray(px, dtype=np.float64).reshape(-1, 2), Jf[:, :8], Jf[:, 8:14]
-    px, J = cv2.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, K, dist)
-    Jp: Array = np.asarray(
-        J, dtype=np.float64
-    )  # (2N, 10 + n): rvec(3), tvec(3), f(2), c(2), dist(n)
-    n = len(PARAM_NAMES[model])
-    return np.asarray(px, dtype=np.float64).reshape(-1, 2), Jp[:, 6 : 6 + n], Jp[:, :6]
-
-
 @dataclass(frozen=True, slots=True)
 class _Fit:
     """OpenCV's solve: the start of the refinement and what the F-test compares."""
@@ -412,8 +396,6 @@ def _fit(
     size: tuple[int, int],
     fixed: tuple[str, ...] = (),
 ) -> _Fit:
-    from service.calibration.intrinsics_refine import _project_only
-
     try:
         K, dist, rvecs, tvecs = _solve(model, obj, img, size, fixed)
     except cv2.error as e:
@@ -423,7 +405,7 @@ def _fit(
             "estimate; add views that show the board more squarely and fill more of the image"
         ) from e
     residuals = [
-        _project_only(model, o, r, t, K, dist) - i
+        project_only(model, o, r, t, K, dist) - i
         for o, i, r, t in zip(obj, img, rvecs, tvecs, strict=True)
     ]
     r = np.concatenate([e.reshape(-1) for e in residuals])
@@ -523,7 +505,7 @@ def _extrapolation(
         sig = 0.0
         for ray in rays:
             obj = np.array([[ray[0], ray[1], 1.0]])
-            _, J, _ = _project_with_jacobian(
+            _, J, _ = project_with_jacobian(
                 model, obj, np.zeros(3), np.zeros(3), camera.K, camera.dist
             )
             sig = max(sig, float(np.sqrt(max(np.trace(J @ cov @ J.T), 0.0))))

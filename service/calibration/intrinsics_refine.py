@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from service.calibration.intrinsics_projection import project_only, project_with_jacobian
 from service.vision.camera import ModelName
 
 Array = NDArray[np.float64]
@@ -44,14 +45,6 @@ def warp_basis(obj: Array, extent: tuple[float, float, float, float]) -> Array:
     u = 2.0 * (obj[:, 0] - x0) / max(x1 - x0, 1e-12) - 1.0
     v = 2.0 * (obj[:, 1] - y0) / max(y1 - y0, 1e-12) - 1.0
     return np.column_stack([1.0 - u**2, 1.0 - v**2])
-
-
-def _project(
-    model: ModelName, obj: Array, rvec: Array, tvec: Array, K: Array, dist: Array
-) -> tuple[Array, Array, Array]:
-    from service.calibration.intrinsics import _project_with_jacobian
-
-    return _project_with_jacobian(model, obj, rvec, tvec, K, dist)
 
 
 def intrinsics_vector(K: Array, dist: Array) -> Array:
@@ -135,7 +128,7 @@ class _Problem:
         K, dist = _K_dist(theta)
         o = self.obj[v].copy()
         o[:, 2] += self.basis[v] @ warp
-        px, J_int, J_ext = _project(self.model, o, rvec, tvec, K, dist)
+        px, J_int, J_ext = project_with_jacobian(self.model, o, rvec, tvec, K, dist)
         R = _rodrigues(rvec)
         # d px / d z of the board point = d px / d tvec @ R[:, 2] (p_cam = R p + t)
         dz = (J_ext[:, 3:6] @ R[:, 2]).reshape(-1, 2)  # (N, 2)
@@ -189,7 +182,7 @@ class _Problem:
         for v in range(len(self.obj)):
             o = self.obj[v].copy()
             o[:, 2] += self.basis[v] @ warp
-            px = _project_only(self.model, o, rvecs[v], tvecs[v], K, dist)
+            px = project_only(self.model, o, rvecs[v], tvecs[v], K, dist)
             e = (px - self.img[v])[inliers[v]]
             total += float(np.sum(e**2))
         return total if np.isfinite(total) else np.inf
@@ -199,18 +192,6 @@ def _rodrigues(rvec: Array) -> Array:
     import cv2
 
     return np.asarray(cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0], dtype=np.float64)
-
-
-def _project_only(
-    model: ModelName, obj: Array, rvec: Array, tvec: Array, K: Array, dist: Array
-) -> Array:
-    import cv2
-
-    if model == "fisheye":
-        px, _ = cv2.fisheye.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, K, dist.reshape(1, 4))
-    else:
-        px, _ = cv2.projectPoints(obj.reshape(-1, 1, 3), rvec, tvec, K, dist)
-    return np.asarray(px, dtype=np.float64).reshape(-1, 2)
 
 
 def _solve_scaled(S: Array, rhs: Array) -> Array:
@@ -290,7 +271,7 @@ def _all_residuals(
     for v in range(len(prob.obj)):
         o = prob.obj[v].copy()
         o[:, 2] += prob.basis[v] @ warp
-        out.append(_project_only(prob.model, o, rvecs[v], tvecs[v], K, dist) - prob.img[v])
+        out.append(project_only(prob.model, o, rvecs[v], tvecs[v], K, dist) - prob.img[v])
     return out
 
 

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from service.calibration.intrinsics_projection import project_with_jacobian
 from service.vision.camera import CameraModel
 
 Array = NDArray[np.float64]
@@ -42,9 +43,8 @@ def _rays(camera: CameraModel, px: Array) -> Array:
 
 def _jacobians(camera: CameraModel, px: Array) -> tuple[Array, Array]:
     """d q / d theta (2N, P) and d q / d w (2N, 3) at pixels px (N, 2)."""
-    from service.calibration.intrinsics import _project_with_jacobian
 
-    _, J_int, J_ext = _project_with_jacobian(
+    _, J_int, J_ext = project_with_jacobian(
         camera.model, _rays(camera, px), np.zeros(3), np.zeros(3), camera.K, camera.dist
     )
     return J_int, J_ext[:, :3]
